@@ -1,0 +1,390 @@
+"""Network -> System: cells, faces, node unknowns, couplings and one fixed CSR pattern.
+
+Unknowns, in this order: the cell pressures of every channel (channel by channel, from
+its start node to its end node), then the node pressures that are not prescribed
+(junctions and flow-controlled inlets), then any extra element unknowns (beams).
+
+Every pressure the kernels read is addressed by a *slot* in the extended vector
+``P = [pressure unknowns | prescribed boundary pressures]``. A face joins two slots and
+carries either a peeling-channel law (Kirchhoff flux) or a linear conductance
+(manifold). A sealed channel end (a junction with only that channel) has no unknown and
+no face: its flux is exactly zero and its pressure is that of the end cell.
+
+A :class:`System` is plain, immutable data; it holds no state of a run.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import NetworkError
+from .gap import GapLaw
+from .schedules import Function, Schedule
+
+__all__ = ["System", "discretise", "Kern"]
+
+#: Arrays the compiled kernels read (all 1-D unless noted).
+Kern = namedtuple("Kern", [
+    "n_p",          # number of pressure unknowns (cells + free nodes)
+    "n_cells",
+    # laws (one per channel)
+    "law_U0", "law_alpha", "law_Uc", "law_Jc", "law_Ic", "law_k", "law_pir2", "law_thin",
+    # cells
+    "cell_law", "cell_w", "cell_beta", "cell_ctrl",
+    # faces
+    "face_L", "face_R", "face_d", "face_law", "face_cond", "face_beta", "face_ctrl",
+    "face_cL", "face_cR", "face_bL", "face_bR",
+    # sources (flow-controlled inlets): row of the node unknown, index into q values
+    "src_row",
+    # Jacobian positions in the CSR data array
+    "cell_pos", "face_pos",  # (n_cells, 2): diag, ctrl ; (n_faces, 6): LL LR RL RR Lc Rc
+])
+
+
+@dataclass(frozen=True, eq=False)
+class System:
+    """The discretised network (immutable).
+
+    Attributes
+    ----------
+    n : int
+        Number of unknowns.
+    kern : Kern
+        Flat arrays read by the compiled kernels.
+    indptr, indices : ndarray
+        The fixed CSR pattern of the Jacobian (``n x n``).
+    channels : list of str
+        Channel names in unknown order; ``cell_offset[c]:cell_offset[c+1]`` are its cells.
+    z, w : ndarray
+        Cell-centre positions from the channel start (m) and cell widths (m).
+    node_slot : dict
+        Node name -> slot in ``P`` (a sealed end points at its end cell).
+    dirichlet, flows : list of str
+        Prescribed-pressure nodes (slot ``n_p + k``) and flow-controlled inlets.
+    """
+
+    network: object
+    n: int
+    n_p: int
+    n_cells: int
+    kern: Kern
+    indptr: np.ndarray
+    indices: np.ndarray
+    channels: list
+    cell_offset: np.ndarray
+    z: np.ndarray
+    w: np.ndarray
+    laws: list
+    node_slot: dict
+    free_nodes: list
+    dirichlet: list
+    flows: list
+    schedules: dict
+    manifolds: list
+    edge_faces: dict            # edge name -> (first face, last face) indices
+    sealed: dict                # sealed node -> (channel, "start"|"end")
+    extra: dict = field(default_factory=dict)
+
+    # -- convenience -------------------------------------------------------------------
+    @property
+    def nnz(self) -> int:
+        return int(self.indptr[-1])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.kern.face_L.size)
+
+    @property
+    def n_bnd(self) -> int:
+        return len(self.dirichlet) + len(self.flows)
+
+    @property
+    def boundaries(self) -> list:
+        """Boundary node names, in the order of boundary-flux arrays."""
+        return list(self.dirichlet) + list(self.flows)
+
+    def cells_of(self, channel: str) -> slice:
+        c = self.channels.index(channel)
+        return slice(int(self.cell_offset[c]), int(self.cell_offset[c + 1]))
+
+    def channel_index(self, channel: str) -> int:
+        try:
+            return self.channels.index(channel)
+        except ValueError:
+            raise NetworkError(f"{channel!r} is not a peeling channel of this network") from None
+
+    def bc_pressures(self, t: float, from_left: bool = False) -> np.ndarray:
+        """Prescribed pressures at time ``t`` (Python evaluation of every schedule)."""
+        side = "left" if from_left else "right"
+        return np.array([self.schedules[n](t, side) for n in self.dirichlet], dtype=float)
+
+    def bc_flows(self, t: float, from_left: bool = False) -> np.ndarray:
+        side = "left" if from_left else "right"
+        return np.array([self.schedules[n](t, side) for n in self.flows], dtype=float)
+
+    def csr(self, data: np.ndarray) -> sp.csr_matrix:
+        """The Jacobian as a scipy CSR matrix, given its data array."""
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+    def pressure_scale(self) -> float:
+        return self.network.pressure_scale()
+
+
+def _cell_widths(length: float, spec, name: str) -> np.ndarray:
+    if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+        if spec < 1:
+            raise NetworkError(f"channel {name!r}: cells must be >= 1, got {spec}")
+        return np.full(int(spec), length / int(spec))
+    w = np.asarray(spec, dtype=float)
+    if w.ndim != 1 or w.size < 1 or np.any(~np.isfinite(w)) or np.any(w <= 0):
+        raise NetworkError(f"channel {name!r}: cell widths must be a non-empty sequence of "
+                           f"positive numbers")
+    return w * (length / w.sum())
+
+
+def discretise(net, cells=64) -> System:
+    """Discretise ``net`` (validated first).
+
+    Parameters
+    ----------
+    net : Network
+    cells : int or dict
+        Cells per channel: one count for all, or ``{channel: count or widths}`` with a
+        ``"default"`` entry (widths are relative and rescaled to the channel length).
+    """
+    net.validate()
+    g = net.graph
+    chans = net.channels()
+    mans = net.manifolds()
+
+    def cell_spec(name):
+        if isinstance(cells, dict):
+            if name in cells:
+                return cells[name]
+            if "default" in cells:
+                return cells["default"]
+            raise NetworkError(f"cells: no entry for channel {name!r} and no 'default'")
+        return cells
+
+    # ---- control references (valves) --------------------------------------------------
+    control_nodes = {v["control"] for v in net.valves.values()}
+
+    # ---- sealed channel ends ----------------------------------------------------------
+    sealed = {}
+    for n, d in g.nodes(data=True):
+        if d["kind"] == "junction" and g.degree(n) == 1 and n not in control_nodes:
+            (u, v, k), = list(g.in_edges(n, keys=True)) + list(g.out_edges(n, keys=True))
+            if g.edges[u, v, k]["kind"] == "channel":
+                sealed[n] = (k, "end" if v == n else "start")
+    for ch in chans:
+        u, v = net.ends(ch)
+        if u in sealed and v in sealed:
+            raise NetworkError(f"channel {ch!r} is sealed at both ends and has no boundary")
+
+    # ---- cells ------------------------------------------------------------------------
+    widths = [_cell_widths(net.edge(c)["length"], cell_spec(c), c) for c in chans]
+    cell_offset = np.zeros(len(chans) + 1, dtype=np.int64)
+    cell_offset[1:] = np.cumsum([w.size for w in widths])
+    n_cells = int(cell_offset[-1])
+    w_all = np.concatenate(widths) if widths else np.zeros(0)
+    z_all = np.concatenate([np.cumsum(w) - 0.5 * w for w in widths]) if widths else np.zeros(0)
+
+    # ---- nodes --------------------------------------------------------------------------
+    dirichlet = [n for n, d in g.nodes(data=True) if d["control"] == "pressure"]
+    flows = [n for n, d in g.nodes(data=True) if d["control"] == "flow"]
+    free_nodes = [n for n, d in g.nodes(data=True)
+                  if d["control"] != "pressure" and n not in sealed]
+    n_p = n_cells + len(free_nodes)
+    node_slot = {}
+    for j, n in enumerate(free_nodes):
+        node_slot[n] = n_cells + j
+    for k, n in enumerate(dirichlet):
+        node_slot[n] = n_p + k
+    for n, (ch, side) in sealed.items():
+        c = chans.index(ch)
+        node_slot[n] = int(cell_offset[c + 1] - 1 if side == "end" else cell_offset[c])
+    bnd_index = {n: k for k, n in enumerate(dirichlet + flows)}
+
+    # ---- laws ---------------------------------------------------------------------------
+    laws = [net.law(c) for c in chans]
+    lawc = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
+
+    cell_law = np.repeat(np.arange(len(chans), dtype=np.int64), np.diff(cell_offset))
+    cell_beta = np.zeros(n_cells)
+    cell_ctrl = np.full(n_cells, -1, dtype=np.int64)
+
+    # ---- faces ----------------------------------------------------------------------------
+    fL, fR, fd, flaw, fcond, fcL, fcR = [], [], [], [], [], [], []
+    edge_faces = {}
+    for c, ch in enumerate(chans):
+        u, v = net.ends(ch)
+        o, n_c = int(cell_offset[c]), widths[c].size
+        w = widths[c]
+        first = len(fL)
+        if u not in sealed:
+            fL.append(node_slot[u]); fR.append(o); fd.append(0.5 * w[0])
+            fcL.append(-1); fcR.append(o)
+        for i in range(1, n_c):
+            fL.append(o + i - 1); fR.append(o + i); fd.append(0.5 * (w[i - 1] + w[i]))
+            fcL.append(o + i - 1); fcR.append(o + i)
+        if v not in sealed:
+            fL.append(o + n_c - 1); fR.append(node_slot[v]); fd.append(0.5 * w[-1])
+            fcL.append(o + n_c - 1); fcR.append(-1)
+        k = len(fL) - first
+        flaw += [c] * k
+        fcond += [0.0] * k
+        edge_faces[ch] = (first, len(fL) - 1)
+    for m in mans:
+        u, v = net.ends(m)
+        edge_faces[m] = (len(fL), len(fL))
+        fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(net.edge(m)["length"])
+        flaw.append(-1); fcond.append(net.manifold_conductance(m)); fcL.append(-1); fcR.append(-1)
+    n_faces = len(fL)
+    face_L = np.array(fL, dtype=np.int64)
+    face_R = np.array(fR, dtype=np.int64)
+    face_beta = np.zeros(n_faces)
+    face_ctrl = np.full(n_faces, -1, dtype=np.int64)
+
+    slot_node = {s: n for n, s in node_slot.items() if n not in sealed}
+
+    def bidx(slot):
+        n = slot_node.get(int(slot))
+        return bnd_index.get(n, -1) if n is not None else -1
+
+    face_bL = np.array([bidx(s) for s in fL], dtype=np.int64)
+    face_bR = np.array([bidx(s) for s in fR], dtype=np.int64)
+
+    extra = {}
+    # Valve couplings fill cell_beta / cell_ctrl / face_beta / face_ctrl in place.
+    if net.valves:
+        from .valves import apply_valves
+
+        apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, face_L, face_R,
+                     edge_faces, cell_beta, cell_ctrl, face_beta, face_ctrl, extra)
+    # A cached cell value may be reused for a face only when the face law is the cell law.
+    fcL_a = np.array(fcL, dtype=np.int64)
+    fcR_a = np.array(fcR, dtype=np.int64)
+    for f in range(n_faces):
+        for arr in (fcL_a, fcR_a):
+            cidx = arr[f]
+            if cidx >= 0 and (face_beta[f] != cell_beta[cidx] or face_ctrl[f] != cell_ctrl[cidx]):
+                arr[f] = -1
+
+    # ---- sources ------------------------------------------------------------------------
+    src_row = np.array([node_slot[n] for n in flows], dtype=np.int64)
+    for n in flows:
+        if node_slot[n] >= n_p:
+            raise NetworkError(f"flow inlet {n!r} has no unknown")  # cannot happen
+
+    # ---- extra unknowns (beams) -------------------------------------------------------
+    n_extra = 0
+    if net.beams:
+        from .beam import plan_beams
+
+        n_extra = plan_beams(net, chans, cell_offset, w_all, z_all, n_p, extra)
+    n = n_p + n_extra
+
+    # ---- CSR pattern --------------------------------------------------------------------
+    rows, cols = [], []
+    cell_entries = []  # (cell, which, row, col)
+    for i in range(n_cells):
+        cell_entries.append((i, 0, i, i))
+        if cell_ctrl[i] >= 0 and cell_ctrl[i] < n_p:
+            cell_entries.append((i, 1, i, int(cell_ctrl[i])))
+    face_entries = []
+    for f in range(n_faces):
+        L, R, c = int(face_L[f]), int(face_R[f]), int(face_ctrl[f])
+        for which, (r, col) in enumerate([(L, L), (L, R), (R, L), (R, R), (L, c), (R, c)]):
+            if r < n_p and 0 <= col < n_p:
+                face_entries.append((f, which, r, col))
+    rows = [e[2] for e in cell_entries] + [e[2] for e in face_entries]
+    cols = [e[3] for e in cell_entries] + [e[3] for e in face_entries]
+    beam_entries = extra.get("beam_pattern", (np.zeros(0, np.int64), np.zeros(0, np.int64)))
+    rows = np.concatenate([np.array(rows, dtype=np.int64), beam_entries[0]])
+    cols = np.concatenate([np.array(cols, dtype=np.int64), beam_entries[1]])
+    # every unknown gets a diagonal entry (nodes without storage still have one)
+    rows = np.concatenate([rows, np.arange(n)])
+    cols = np.concatenate([cols, np.arange(n)])
+    key = rows * n + cols
+    ukey = np.unique(key)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(indptr, (ukey // n) + 1, 1)
+    indptr = np.cumsum(indptr)
+    indices = (ukey % n).astype(np.int64)
+
+    def pos(r, c):
+        return int(np.searchsorted(ukey, r * n + c))
+
+    cell_pos = np.full((n_cells, 2), -1, dtype=np.int64)
+    for i, which, r, c in cell_entries:
+        cell_pos[i, which] = pos(r, c)
+    face_pos = np.full((n_faces, 6), -1, dtype=np.int64)
+    if face_entries:
+        fe = np.array(face_entries, dtype=np.int64)
+        face_pos[fe[:, 0], fe[:, 1]] = np.searchsorted(ukey, fe[:, 2] * n + fe[:, 3])
+    if "beam_pattern" in extra:
+        br, bc = beam_entries
+        extra["beam_pos"] = np.searchsorted(ukey, br * n + bc).astype(np.int64)
+
+    kern = Kern(
+        n_p=n_p, n_cells=n_cells,
+        law_U0=lawc[:, 0].copy(), law_alpha=lawc[:, 1].copy(), law_Uc=lawc[:, 2].copy(),
+        law_Jc=lawc[:, 3].copy(), law_Ic=lawc[:, 4].copy(), law_k=lawc[:, 5].copy(),
+        law_pir2=lawc[:, 6].copy(), law_thin=lawc[:, 7].astype(np.bool_),
+        cell_law=cell_law, cell_w=w_all.copy(), cell_beta=cell_beta, cell_ctrl=cell_ctrl,
+        face_L=face_L, face_R=face_R, face_d=np.array(fd, dtype=float),
+        face_law=np.array(flaw, dtype=np.int64), face_cond=np.array(fcond, dtype=float),
+        face_beta=face_beta, face_ctrl=face_ctrl, face_cL=fcL_a, face_cR=fcR_a,
+        face_bL=face_bL, face_bR=face_bR, src_row=src_row,
+        cell_pos=cell_pos, face_pos=face_pos,
+    )
+    schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
+    return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,
+                  indices=indices, channels=chans, cell_offset=cell_offset, z=z_all, w=w_all,
+                  laws=laws, node_slot=node_slot, free_nodes=free_nodes, dirichlet=dirichlet,
+                  flows=flows, schedules=schedules, manifolds=mans, edge_faces=edge_faces,
+                  sealed=sealed, extra=extra)
+
+
+def has_callable_schedules(system: System) -> bool:
+    return any(isinstance(s, Function) for s in system.schedules.values())
+
+
+def schedule_tables(system: System):
+    """Knot tables of all table schedules, packed for the compiled stepper.
+
+    Returns ``(offsets, times, left, right)`` with the knots of boundary ``b`` (in the
+    order ``dirichlet + flows``) at ``offsets[b]:offsets[b+1]``; callables get no knots
+    and are flagged in the returned mask.
+    """
+    names = system.boundaries
+    times, left, right, offs, is_fun = [], [], [], [0], []
+    for nm in names:
+        s: Schedule = system.schedules[nm]
+        if isinstance(s, Function):
+            is_fun.append(True)
+            offs.append(offs[-1])
+            continue
+        is_fun.append(False)
+        times.append(np.asarray(s.times, float))
+        left.append(np.asarray(s.left, float))
+        right.append(np.asarray(s.right, float))
+        offs.append(offs[-1] + len(s.times))
+    cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))
+    return (np.array(offs, dtype=np.int64), cat(times), cat(left), cat(right),
+            np.array(is_fun, dtype=np.bool_))
+
+
+def breakpoints(system: System, t0: float, t1: float) -> np.ndarray:
+    """Sorted schedule breakpoints strictly inside ``(t0, t1]``."""
+    bps = set()
+    for s in system.schedules.values():
+        for b in s.breakpoints:
+            if t0 < b <= t1:
+                bps.add(float(b))
+    return np.array(sorted(bps), dtype=float)
+

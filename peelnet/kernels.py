@@ -1,0 +1,258 @@
+"""Compiled kernels that evaluate the discrete network and write into the fixed pattern.
+
+``assemble`` evaluates, for the extended pressure vector ``P`` (unknowns then prescribed
+pressures) and flow-inlet rates ``q``:
+
+* ``F``  -- net volume inflow (m^3/s) into every pressure unknown (cells and nodes);
+* ``V``  -- stored volume of every cell (m^3);
+* ``bflux`` -- flow into the network through every boundary node (m^3/s);
+* and, when ``want_jac``, the CSR data of ``dF/dy`` and ``dV/dy``.
+
+Face fluxes are Kirchhoff differences ``(Phi(P_L) - Phi(P_R)) / d``: monotone, exact in
+steady state and able to start a dry front. Kernels are module-level, take every array
+they touch and never raise; :func:`assemble_ref` is their numpy twin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit
+from .gap import law_eval, law_eval_ref
+
+__all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value"]
+
+
+@jit
+def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
+    n_p = K.n_p
+    F[:] = 0.0
+    bflux[:] = 0.0
+    if want_jac:
+        dF[:] = 0.0
+        dV[:] = 0.0
+    # -- cells: storage, and cached law values for faces that share the cell law --------
+    for i in range(K.n_cells):
+        l = K.cell_law[i]
+        c = K.cell_ctrl[i]
+        pc = P[c] if c >= 0 else 0.0
+        u, dudp, dudpc, g, J = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i],
+                                        K.law_Uc[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        cu[i] = u
+        cG[i] = g
+        cJ[i] = J
+        wa = K.cell_w[i] * K.law_pir2[l]
+        V[i] = wa * u
+        if want_jac:
+            dV[K.cell_pos[i, 0]] += wa * dudp
+            if K.cell_pos[i, 1] >= 0:
+                dV[K.cell_pos[i, 1]] += wa * dudpc
+    # -- faces -----------------------------------------------------------------------------
+    for f in range(K.face_L.size):
+        L = K.face_L[f]
+        R = K.face_R[f]
+        l = K.face_law[f]
+        if l < 0:
+            cond = K.face_cond[f]
+            flux = cond * (P[L] - P[R])
+            dqL = cond
+            dqR = -cond
+            dqc = 0.0
+        else:
+            kc = K.law_k[l]
+            alpha = K.law_alpha[l]
+            c = K.face_ctrl[f]
+            pc = P[c] if c >= 0 else 0.0
+            beta = K.face_beta[f]
+            cl = K.face_cL[f]
+            if cl >= 0:
+                gL = cG[cl]
+                jL = cJ[cl]
+            else:
+                r = law_eval(P[L], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
+                             K.law_Ic[l], K.law_thin[l])
+                gL = r[3]
+                jL = r[4]
+            cr = K.face_cR[f]
+            if cr >= 0:
+                gR = cG[cr]
+                jR = cJ[cr]
+            else:
+                r = law_eval(P[R], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
+                             K.law_Ic[l], K.law_thin[l])
+                gR = r[3]
+                jR = r[4]
+            d = K.face_d[f]
+            flux = kc / alpha * (jL - jR) / d
+            dqL = kc * gL / d
+            dqR = -kc * gR / d
+            dqc = -(beta / alpha) * kc * (gL - gR) / d
+        if L < n_p:
+            F[L] -= flux
+        if R < n_p:
+            F[R] += flux
+        if K.face_bL[f] >= 0:
+            bflux[K.face_bL[f]] += flux
+        if K.face_bR[f] >= 0:
+            bflux[K.face_bR[f]] -= flux
+        if want_jac:
+            fp = K.face_pos
+            j = fp[f, 0]
+            if j >= 0:
+                dF[j] -= dqL
+            j = fp[f, 1]
+            if j >= 0:
+                dF[j] -= dqR
+            j = fp[f, 2]
+            if j >= 0:
+                dF[j] += dqL
+            j = fp[f, 3]
+            if j >= 0:
+                dF[j] += dqR
+            j = fp[f, 4]
+            if j >= 0:
+                dF[j] -= dqc
+            j = fp[f, 5]
+            if j >= 0:
+                dF[j] += dqc
+    # -- flow-controlled inlets ---------------------------------------------------------
+    for k in range(K.src_row.size):
+        F[K.src_row[k]] += q[k]
+
+
+@jit
+def boundary_flux(K, P, bflux):
+    """Flow into the network through each boundary node, at pressures ``P`` (faces only)."""
+    bflux[:] = 0.0
+    for f in range(K.face_L.size):
+        bl = K.face_bL[f]
+        br = K.face_bR[f]
+        if bl < 0 and br < 0:
+            continue
+        L = K.face_L[f]
+        R = K.face_R[f]
+        l = K.face_law[f]
+        if l < 0:
+            flux = K.face_cond[f] * (P[L] - P[R])
+        else:
+            c = K.face_ctrl[f]
+            pc = P[c] if c >= 0 else 0.0
+            a = law_eval(P[L], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
+                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            b = law_eval(P[R], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
+                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            flux = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
+        if bl >= 0:
+            bflux[bl] += flux
+        if br >= 0:
+            bflux[br] -= flux
+
+
+@jit
+def face_fluxes(K, P, out):
+    """Flux through every face (m^3/s, positive from ``face_L`` to ``face_R``)."""
+    for f in range(K.face_L.size):
+        L = K.face_L[f]
+        R = K.face_R[f]
+        l = K.face_law[f]
+        if l < 0:
+            out[f] = K.face_cond[f] * (P[L] - P[R])
+        else:
+            c = K.face_ctrl[f]
+            pc = P[c] if c >= 0 else 0.0
+            a = law_eval(P[L], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
+                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            b = law_eval(P[R], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
+                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            out[f] = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
+
+
+@jit
+def cell_areas(K, P, out):
+    """Stored gap area (m^2) of every cell."""
+    for i in range(K.n_cells):
+        l = K.cell_law[i]
+        c = K.cell_ctrl[i]
+        pc = P[c] if c >= 0 else 0.0
+        r = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i], K.law_Uc[l],
+                     K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        out[i] = r[0] * K.law_pir2[l]
+
+
+@jit
+def schedule_value(offs, times, left, right, b, t, from_left):
+    """Value of knot table ``b`` at time ``t`` (twin of ``schedules.table_value``)."""
+    o = offs[b]
+    m = offs[b + 1] - o
+    if t < times[o] or (from_left and t == times[o]):
+        return left[o]
+    if t > times[o + m - 1] or ((not from_left) and t == times[o + m - 1]):
+        return right[o + m - 1]
+    k = o
+    while k + 1 < o + m and times[k + 1] <= t:
+        k += 1
+    if t == times[k]:
+        return left[k] if from_left else right[k]
+    t0 = times[k]
+    t1 = times[k + 1]
+    return right[k] + (left[k + 1] - right[k]) * (t - t0) / (t1 - t0)
+
+
+# ---------------------------------------------------------------------------------------
+# numpy twin
+# ---------------------------------------------------------------------------------------
+
+def assemble_ref(K, P, q, nnz):
+    """Numpy twin of :func:`assemble`: returns ``F, dF, V, dV, bflux`` (new arrays)."""
+    n_p = K.n_p
+    P = np.asarray(P, float)
+    F = np.zeros(n_p)
+    dF = np.zeros(nnz)
+    dV = np.zeros(nnz)
+    nb = 1 + max(int(K.face_bL.max(initial=-1)), int(K.face_bR.max(initial=-1)))
+    bflux = np.zeros(max(nb, 0))
+    i = np.arange(K.n_cells)
+    l = K.cell_law
+    pc = np.where(K.cell_ctrl >= 0, P[np.maximum(K.cell_ctrl, 0)], 0.0)
+    u, dudp, dudpc, _, _ = law_eval_ref(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta,
+                                        K.law_Uc[l], K.law_thin[l] > 0)
+    wa = K.cell_w * K.law_pir2[l]
+    V = wa * u
+    np.add.at(dV, K.cell_pos[:, 0], wa * dudp)
+    has = K.cell_pos[:, 1] >= 0
+    np.add.at(dV, K.cell_pos[has, 1], (wa * dudpc)[has])
+
+    L, R, fl = K.face_L, K.face_R, K.face_law
+    lin = fl < 0
+    flux = np.zeros(L.size)
+    dqL = np.zeros(L.size)
+    dqR = np.zeros(L.size)
+    dqc = np.zeros(L.size)
+    flux[lin] = K.face_cond[lin] * (P[L[lin]] - P[R[lin]])
+    dqL[lin] = K.face_cond[lin]
+    dqR[lin] = -K.face_cond[lin]
+    pk = ~lin
+    if np.any(pk):
+        ll = fl[pk]
+        pcf = np.where(K.face_ctrl[pk] >= 0, P[np.maximum(K.face_ctrl[pk], 0)], 0.0)
+        args = (K.law_U0[ll], K.law_alpha[ll], K.face_beta[pk], K.law_Uc[ll],
+                K.law_thin[ll] > 0)
+        _, _, _, gL, jL = law_eval_ref(P[L[pk]], pcf, *args)
+        _, _, _, gR, jR = law_eval_ref(P[R[pk]], pcf, *args)
+        kc, al, d = K.law_k[ll], K.law_alpha[ll], K.face_d[pk]
+        flux[pk] = kc / al * (jL - jR) / d
+        dqL[pk] = kc * gL / d
+        dqR[pk] = -kc * gR / d
+        dqc[pk] = -(K.face_beta[pk] / al) * kc * (gL - gR) / d
+    mL, mR = L < n_p, R < n_p
+    np.add.at(F, L[mL], -flux[mL])
+    np.add.at(F, R[mR], flux[mR])
+    bl, br = K.face_bL >= 0, K.face_bR >= 0
+    np.add.at(bflux, K.face_bL[bl], flux[bl])
+    np.add.at(bflux, K.face_bR[br], -flux[br])
+    pos = K.face_pos
+    for col, val in ((0, -dqL), (1, -dqR), (2, dqL), (3, dqR), (4, -dqc), (5, dqc)):
+        m = pos[:, col] >= 0
+        np.add.at(dF, pos[m, col], val[m])
+    np.add.at(F, K.src_row, np.asarray(q, float))
+    return F, dF, V, dV, bflux

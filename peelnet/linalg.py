@@ -1,0 +1,261 @@
+r"""Direct solver for the network Jacobian, exploiting its structure.
+
+Unknowns are ordered cells (channel by channel) then free nodes, so the Jacobian is
+
+.. math::  J = \begin{pmatrix} T & B \\ C & D \end{pmatrix}
+
+with ``T`` block-diagonal of tridiagonals (one per channel), ``B`` the coupling of cells
+to node columns (the channel's end nodes, and the control nodes of its valves), ``C``
+the node rows' dependence on end cells, and ``D`` node-to-node terms (manifolds).
+We eliminate the cells channel by channel (Thomas algorithm, no pivoting: with
+Kirchhoff fluxes every cell column is diagonally dominant) and factor the Schur
+complement ``S = D - C T^{-1} B`` on the node unknowns as a band matrix (after a
+reverse Cuthill-McKee ordering) with partial pivoting (valve couplings make it
+non-symmetric). Cost per factorisation and per solve is linear in the number of cells.
+
+``factor`` and ``solve`` are compiled and return a status code; :func:`solve_ref` is a
+scipy ``spsolve`` twin used in the tests.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+from ._jit import jit
+
+__all__ = ["Plan", "make_plan", "factor", "solve", "solve_ref", "LinWork", "make_work"]
+
+OK = 0
+SINGULAR_CELL = 1
+SINGULAR_NODE = 2
+
+Plan = namedtuple("Plan", [
+    "n_cells", "n_nodes", "ch_off", "cell_ch",
+    "pos_d", "pos_l", "pos_u",                  # tridiagonal entries per cell
+    "ch_ncol", "ch_col", "pos_B",               # coupled node columns per channel
+    "C_row", "C_cell", "C_pos",                 # node rows x end cells
+    "D_row", "D_col", "D_pos",                  # node x node
+    "perm", "kl", "ku",                         # band ordering and widths
+])
+
+#: m: Thomas multipliers; dd: reciprocal pivots; X = T^-1 B; AB, piv: band LU of S.
+LinWork = namedtuple("LinWork", ["m", "dd", "X", "AB", "piv", "z", "rn"])
+
+
+def make_plan(indptr, indices, n_cells, n_p, cell_offset) -> Plan:
+    """Analyse the pattern (restricted to the ``n_p`` pressure unknowns) once."""
+    n_nodes = n_p - n_cells
+    n_ch = len(cell_offset) - 1
+    cell_ch = np.repeat(np.arange(n_ch, dtype=np.int64), np.diff(cell_offset))
+    pos_d = np.full(n_cells, -1, np.int64)
+    pos_l = np.full(n_cells, -1, np.int64)
+    pos_u = np.full(n_cells, -1, np.int64)
+    couples: list[dict] = [dict() for _ in range(n_ch)]   # node col -> {cell: pos}
+    for i in range(n_cells):
+        c = cell_ch[i]
+        lo, hi = cell_offset[c], cell_offset[c + 1]
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if j == i:
+                pos_d[i] = p
+            elif j == i - 1 and j >= lo:
+                pos_l[i] = p
+            elif j == i + 1 and j < hi:
+                pos_u[i] = p
+            elif n_cells <= j < n_p:
+                couples[c].setdefault(j - n_cells, {})[i] = p
+            elif j < n_p:
+                raise ValueError(f"cell {i} couples to cell {j} outside its channel")
+    kmax = max([len(d) for d in couples] + [1])
+    ch_ncol = np.array([len(d) for d in couples], np.int64)
+    ch_col = np.full((n_ch, kmax), -1, np.int64)
+    pos_B = np.full((n_cells, kmax), -1, np.int64)
+    for c, d in enumerate(couples):
+        for k, (col, cells) in enumerate(sorted(d.items())):
+            ch_col[c, k] = col
+            for i, p in cells.items():
+                pos_B[i, k] = p
+    C_row, C_cell, C_pos, D_row, D_col, D_pos = [], [], [], [], [], []
+    for j in range(n_nodes):
+        r = n_cells + j
+        for p in range(indptr[r], indptr[r + 1]):
+            col = indices[p]
+            if col < n_cells:
+                c = cell_ch[col]
+                if col not in (cell_offset[c], cell_offset[c + 1] - 1):
+                    raise ValueError(f"node row {j} couples to interior cell {col}")
+                C_row.append(j), C_cell.append(col), C_pos.append(p)
+            elif col < n_p:
+                D_row.append(j), D_col.append(col - n_cells), D_pos.append(p)
+    # pattern of S: D, plus (C row) x (coupled columns of that cell's channel)
+    sr, sc = list(D_row), list(D_col)
+    for j, i in zip(C_row, C_cell):
+        c = cell_ch[i]
+        for k in range(ch_ncol[c]):
+            sr.append(j), sc.append(ch_col[c, k])
+    sr += list(range(n_nodes))
+    sc += list(range(n_nodes))
+    if n_nodes > 0:
+        S = sp.csr_matrix((np.ones(len(sr)), (sr, sc)), shape=(n_nodes, n_nodes))
+        order = reverse_cuthill_mckee((S + S.T).tocsr(), symmetric_mode=True)
+        perm = np.empty(n_nodes, np.int64)
+        perm[order] = np.arange(n_nodes)
+        pr, pc = perm[np.array(sr)], perm[np.array(sc)]
+        kl = int(max(0, np.max(pr - pc)))
+        ku = int(max(0, np.max(pc - pr)))
+    else:
+        perm = np.zeros(0, np.int64)
+        kl = ku = 0
+    a = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+    return Plan(n_cells=n_cells, n_nodes=n_nodes, ch_off=np.asarray(cell_offset, np.int64),
+                cell_ch=cell_ch, pos_d=pos_d, pos_l=pos_l, pos_u=pos_u, ch_ncol=ch_ncol,
+                ch_col=ch_col, pos_B=pos_B, C_row=a(C_row), C_cell=a(C_cell), C_pos=a(C_pos),
+                D_row=a(D_row), D_col=a(D_col), D_pos=a(D_pos), perm=perm, kl=kl, ku=ku)
+
+
+def make_work(plan: Plan) -> LinWork:
+    n_nodes = plan.n_nodes
+    bw = 2 * plan.kl + plan.ku + 1
+    return LinWork(m=np.zeros(plan.n_cells), dd=np.zeros(plan.n_cells),
+                   X=np.zeros((plan.n_cells, plan.pos_B.shape[1])),
+                   AB=np.zeros((n_nodes, bw)), piv=np.zeros(n_nodes, np.int64),
+                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes))
+
+
+@jit
+def _tri_solve(o, e, m, rd, Jd, pos_u, x):
+    """In place: solve the factored tridiagonal of cells o..e-1 (``rd`` = 1/pivots)."""
+    for i in range(o + 1, e):
+        x[i] -= m[i] * x[i - 1]
+    x[e - 1] *= rd[e - 1]
+    for i in range(e - 2, o - 1, -1):
+        x[i] = (x[i] - Jd[pos_u[i]] * x[i + 1]) * rd[i]
+
+
+@jit
+def factor(P, W, Jd):
+    """Factor the Jacobian with data ``Jd``. Returns a status code (0 = ok)."""
+    m, dd, X, AB, piv = W.m, W.dd, W.X, W.AB, W.piv
+    n_ch = P.ch_off.size - 1
+    for c in range(n_ch):
+        o = P.ch_off[c]
+        e = P.ch_off[c + 1]
+        d = Jd[P.pos_d[o]]
+        bad = not (d != 0.0 and np.isfinite(d))
+        dd[o] = 1.0 / d
+        m[o] = 0.0
+        for i in range(o + 1, e):
+            mi = Jd[P.pos_l[i]] * dd[i - 1]
+            d = Jd[P.pos_d[i]] - mi * Jd[P.pos_u[i - 1]]
+            bad |= not (d != 0.0 and np.isfinite(d))
+            m[i] = mi
+            dd[i] = 1.0 / d
+        if bad:
+            return SINGULAR_CELL
+        for k in range(P.ch_ncol[c]):
+            for i in range(o, e):
+                p = P.pos_B[i, k]
+                X[i, k] = Jd[p] if p >= 0 else 0.0
+            for i in range(o + 1, e):
+                X[i, k] -= m[i] * X[i - 1, k]
+            X[e - 1, k] *= dd[e - 1]
+            for i in range(e - 2, o - 1, -1):
+                X[i, k] = (X[i, k] - Jd[P.pos_u[i]] * X[i + 1, k]) * dd[i]
+    n = P.n_nodes
+    if n == 0:
+        return OK
+    kl = P.kl
+    ku = P.ku
+    AB[:, :] = 0.0
+    for e in range(P.D_row.size):
+        r = P.perm[P.D_row[e]]
+        AB[r, P.perm[P.D_col[e]] - r + kl] += Jd[P.D_pos[e]]
+    for e in range(P.C_row.size):
+        i = P.C_cell[e]
+        c = P.cell_ch[i]
+        val = Jd[P.C_pos[e]]
+        r = P.perm[P.C_row[e]]
+        for k in range(P.ch_ncol[c]):
+            AB[r, P.perm[P.ch_col[c, k]] - r + kl] -= val * X[i, k]
+    # banded LU with partial pivoting (rows stored in their own frame, offset kl)
+    for k in range(n):
+        p = k
+        amax = abs(AB[k, kl])
+        rmax = min(n, k + kl + 1)
+        for r in range(k + 1, rmax):
+            v = abs(AB[r, k - r + kl])
+            if v > amax:
+                amax = v
+                p = r
+        piv[k] = p
+        if not (amax > 0.0 and np.isfinite(amax)):
+            return SINGULAR_NODE
+        jmax = min(n, k + kl + ku + 1)
+        if p != k:
+            for j in range(k, jmax):
+                t = AB[k, j - k + kl]
+                AB[k, j - k + kl] = AB[p, j - p + kl]
+                AB[p, j - p + kl] = t
+        pivot = AB[k, kl]
+        for r in range(k + 1, rmax):
+            lr = AB[r, k - r + kl] / pivot
+            AB[r, k - r + kl] = lr
+            if lr != 0.0:
+                for j in range(k + 1, jmax):
+                    AB[r, j - r + kl] -= lr * AB[k, j - k + kl]
+    return OK
+
+
+@jit
+def solve(P, W, Jd, b, x):
+    """Solve ``J x = b`` with the factors in ``W`` (``b`` and ``x`` may not alias)."""
+    n_ch = P.ch_off.size - 1
+    nc = P.n_cells
+    for i in range(nc):
+        x[i] = b[i]
+    for c in range(n_ch):
+        _tri_solve(P.ch_off[c], P.ch_off[c + 1], W.m, W.dd, Jd, P.pos_u, x)
+    n = P.n_nodes
+    if n == 0:
+        return
+    rn = W.rn
+    for j in range(n):
+        rn[P.perm[j]] = b[nc + j]
+    for e in range(P.C_row.size):
+        rn[P.perm[P.C_row[e]]] -= Jd[P.C_pos[e]] * x[P.C_cell[e]]
+    kl = P.kl
+    ku = P.ku
+    AB = W.AB
+    for k in range(n):
+        p = W.piv[k]
+        if p != k:
+            t = rn[k]
+            rn[k] = rn[p]
+            rn[p] = t
+        for r in range(k + 1, min(n, k + kl + 1)):
+            rn[r] -= AB[r, k - r + kl] * rn[k]
+    for k in range(n - 1, -1, -1):
+        s = rn[k]
+        for j in range(k + 1, min(n, k + kl + ku + 1)):
+            s -= AB[k, j - k + kl] * rn[j]
+        rn[k] = s / AB[k, kl]
+    for j in range(n):
+        x[nc + j] = rn[P.perm[j]]
+    for c in range(n_ch):
+        for k in range(P.ch_ncol[c]):
+            xn = x[nc + P.ch_col[c, k]]
+            for i in range(P.ch_off[c], P.ch_off[c + 1]):
+                x[i] -= W.X[i, k] * xn
+
+
+def solve_ref(indptr, indices, data, n_p, b):
+    """scipy twin: solve the pressure block ``J[:n_p, :n_p] x = b`` with SuperLU."""
+    from scipy.sparse.linalg import spsolve
+
+    n = len(indptr) - 1
+    J = sp.csr_matrix((data, indices, indptr), shape=(n, n))[:n_p, :n_p]
+    return spsolve(J.tocsc(), b)

@@ -1,0 +1,383 @@
+"""Build peeling networks over a ``networkx.MultiDiGraph``.
+
+Nodes are boundaries (pressure or flow inlets, outlets) and junctions; edges are peeling
+channels and hollow manifolds, keyed by their unique name. Every ``add_*`` call checks
+its own arguments at once and raises :class:`~peelnet.errors.NetworkError` naming the
+item; :meth:`Network.validate` checks the whole graph (connectivity to a pressure
+boundary) before a solve. Quantities are SI floats, pint quantities or strings with units.
+
+The graph is never mutated by a solve: ``steady`` and ``simulate`` read it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+import networkx as nx
+
+from .errors import NetworkError
+from .gap import DEFAULT_CONTACT_GAP, UC_MAX, GapLaw, area_from_gap
+from .schedules import Function, Schedule, as_schedule
+from .units import check_number, to_si
+
+__all__ = ["Network", "NODE_KINDS", "EDGE_KINDS"]
+
+NODE_KINDS = ("inlet", "outlet", "junction")
+EDGE_KINDS = ("channel", "manifold")
+
+
+def _err(msg):
+    return NetworkError(msg)
+
+
+class Network:
+    """A network of peeling channels, manifolds, valves and boundaries.
+
+    Parameters
+    ----------
+    viscosity : float or quantity
+        Fluid viscosity (Pa s), the same everywhere.
+    contact_gap : float or quantity
+        Default contact-floor gap of channels (m), see
+        :data:`peelnet.gap.DEFAULT_CONTACT_GAP`.
+
+    Examples
+    --------
+    >>> import peelnet as pn
+    >>> net = pn.Network(viscosity=1e-3)
+    >>> net.add_inlet("in", pressure=30e3)
+    >>> net.add_outlet("out")
+    >>> net.add_channel("c1", "in", "out", length=20e-3, radius=0.25e-3,
+    ...                 compliance=2.11e-12)
+    """
+
+    def __init__(self, viscosity=1e-3, contact_gap=DEFAULT_CONTACT_GAP):
+        self._g = nx.MultiDiGraph()
+        self._g.graph["viscosity"] = check_number(
+            to_si(viscosity, "viscosity", "network viscosity", _err), "network viscosity",
+            _err, positive=True, unit="Pa s")
+        self._g.graph["contact_gap"] = check_number(
+            to_si(contact_gap, "length", "network contact_gap", _err), "network contact_gap",
+            _err, positive=True, unit="m")
+        self._edges: dict[str, tuple[str, str]] = {}
+        self.valves: dict[str, dict[str, Any]] = {}
+        self.beams: dict[str, dict[str, Any]] = {}
+
+    # ---------------------------------------------------------------------------------
+    # properties
+    # ---------------------------------------------------------------------------------
+    @property
+    def graph(self) -> nx.MultiDiGraph:
+        """The ``networkx.MultiDiGraph`` underneath (edges keyed by name)."""
+        return self._g
+
+    @property
+    def viscosity(self) -> float:
+        return self._g.graph["viscosity"]
+
+    @property
+    def contact_gap(self) -> float:
+        return self._g.graph["contact_gap"]
+
+    @property
+    def nodes(self) -> list[str]:
+        return list(self._g.nodes)
+
+    @property
+    def edges(self) -> list[str]:
+        return list(self._edges)
+
+    def channels(self) -> list[str]:
+        return [e for e in self._edges if self.edge(e)["kind"] == "channel"]
+
+    def manifolds(self) -> list[str]:
+        return [e for e in self._edges if self.edge(e)["kind"] == "manifold"]
+
+    def node(self, name: str) -> dict:
+        """Attributes of node ``name``."""
+        if name not in self._g.nodes:
+            raise NetworkError(f"unknown node {name!r}{self._suggest(name, self._g.nodes)}")
+        return self._g.nodes[name]
+
+    def edge(self, name: str) -> dict:
+        """Attributes of edge ``name`` (includes ``u`` and ``v``)."""
+        try:
+            u, v = self._edges[name]
+        except KeyError:
+            raise NetworkError(f"unknown edge {name!r}{self._suggest(name, self._edges)}") from None
+        return self._g.edges[u, v, name]
+
+    def ends(self, name: str) -> tuple[str, str]:
+        """``(start, end)`` nodes of edge ``name``."""
+        self.edge(name)
+        return self._edges[name]
+
+    def law(self, channel: str) -> GapLaw:
+        """The :class:`~peelnet.gap.GapLaw` of a channel."""
+        d = self.edge(channel)
+        if d["kind"] != "channel":
+            raise NetworkError(f"edge {channel!r} is a {d['kind']}, not a peeling channel")
+        return GapLaw(d["radius"], d["compliance"], self.viscosity, d["prewet"],
+                      d["contact_gap"], d.get("law", "full") == "thin")
+
+    def __contains__(self, name):
+        return name in self._g.nodes or name in self._edges or name in self.valves \
+            or name in self.beams
+
+    def __repr__(self):
+        kinds = {}
+        for _, d in self._g.nodes(data=True):
+            kinds[d["kind"]] = kinds.get(d["kind"], 0) + 1
+        ek = {}
+        for e in self._edges:
+            k = self.edge(e)["kind"]
+            ek[k] = ek.get(k, 0) + 1
+        parts = [f"{n} {k}s" for k, n in {**kinds, **ek}.items()]
+        if self.valves:
+            parts.append(f"{len(self.valves)} valves")
+        return f"<Network: {', '.join(parts) or 'empty'}; viscosity {self.viscosity:g} Pa s>"
+
+    # ---------------------------------------------------------------------------------
+    # building
+    # ---------------------------------------------------------------------------------
+    @staticmethod
+    def _suggest(name, names):
+        import difflib
+
+        close = difflib.get_close_matches(str(name), [str(n) for n in names], n=1)
+        return f" (did you mean {close[0]!r}?)" if close else ""
+
+    def _new_name(self, name, what):
+        if not isinstance(name, str) or not name:
+            raise NetworkError(f"{what} name must be a non-empty string, got {name!r}")
+        if name in self:
+            raise NetworkError(f"duplicate name {name!r}: names of nodes, edges, valves and "
+                               f"beams must be unique")
+        return name
+
+    def _pos(self, pos, what):
+        if pos is None:
+            return None
+        try:
+            x, y = (float(c) for c in pos)
+        except (TypeError, ValueError):
+            raise NetworkError(f"{what}: pos must be a pair of numbers, got {pos!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise NetworkError(f"{what}: pos must be finite, got {pos!r}")
+        return (x, y)
+
+    def _schedule(self, value, quantity, what):
+        try:
+            return as_schedule(value, quantity, what)
+        except (TypeError, ValueError) as exc:
+            raise NetworkError(str(exc)) from None
+
+    def add_inlet(self, name: str, pressure=None, *, flow=None, pos=None) -> None:
+        """Add a boundary node with a prescribed pressure **or** flow rate.
+
+        Parameters
+        ----------
+        name : str
+        pressure : float, quantity, callable ``t -> Pa`` or Schedule
+            Gauge pressure (Pa).
+        flow : float, quantity, callable or Schedule
+            Volume flow rate into the network (m^3/s), a syringe pump.
+        pos : (x, y), optional
+            Drawing position.
+        """
+        what = f"inlet {name!r}"
+        self._new_name(name, "inlet")
+        if (pressure is None) == (flow is None):
+            raise NetworkError(f"{what}: give exactly one of pressure= or flow=")
+        if pressure is not None:
+            sched = self._schedule(pressure, "pressure", f"{what}.pressure")
+            attrs = dict(kind="inlet", control="pressure", schedule=sched)
+        else:
+            sched = self._schedule(flow, "flow", f"{what}.flow")
+            attrs = dict(kind="inlet", control="flow", schedule=sched)
+        self._g.add_node(name, pos=self._pos(pos, what), **attrs)
+
+    def add_outlet(self, name: str, pressure=0.0, *, pos=None) -> None:
+        """Add an outlet: a boundary at prescribed pressure (gauge 0 by default)."""
+        what = f"outlet {name!r}"
+        self._new_name(name, "outlet")
+        sched = self._schedule(pressure, "pressure", f"{what}.pressure")
+        self._g.add_node(name, kind="outlet", control="pressure", schedule=sched,
+                         pos=self._pos(pos, what))
+
+    def add_junction(self, name: str, *, pos=None) -> None:
+        """Add a junction: mass balance, no storage. With one edge it is a sealed end."""
+        self._new_name(name, "junction")
+        self._g.add_node(name, kind="junction", control=None, schedule=None,
+                         pos=self._pos(pos, f"junction {name!r}"))
+
+    def _ends(self, what, u, v):
+        for n in (u, v):
+            if n not in self._g.nodes:
+                raise NetworkError(f"{what}: unknown node {n!r}{self._suggest(n, self._g.nodes)}")
+        if u == v:
+            raise NetworkError(f"{what}: an edge from node {u!r} to itself is not allowed")
+
+    def _size(self, value, quantity, what, unit, positive=True):
+        v = to_si(value, quantity, what, _err)
+        return check_number(v, what, _err, positive=positive, nonnegative=not positive,
+                            unit=unit)
+
+    def add_channel(self, name: str, u: str, v: str, *, length, radius, compliance,
+                    prewet=0.0, contact_gap=None, law="full") -> None:
+        """Add a peeling channel from node ``u`` to node ``v``.
+
+        Parameters
+        ----------
+        length, radius : float or quantity
+            Core length ``L`` and radius ``r`` (m).
+        compliance : float or quantity
+            ``a`` in the area law ``A = A0 + a p`` (m^2/Pa).
+        prewet : float or quantity
+            Gap at zero pressure ``h0`` (m); 0 is a dry channel (a sharp front).
+        contact_gap : float or quantity, optional
+            Contact-floor gap (m); the network default when omitted.
+        law : {"full", "thin"}
+            The full annulus law (default) or its thin-gap limit (the source paper's
+            ``K = a^3 p^3 / (48 pi^2 mu r^2)``, about 12% too conductive at 30 kPa).
+        """
+        what = f"channel {name!r}"
+        self._new_name(name, "channel")
+        self._ends(what, u, v)
+        L = self._size(length, "length", f"{what}.length", "m")
+        r = self._size(radius, "length", f"{what}.radius", "m")
+        a = self._size(compliance, "compliance", f"{what}.compliance", "m^2/Pa")
+        h0 = self._size(prewet, "length", f"{what}.prewet", "m", positive=False)
+        hc = self.contact_gap if contact_gap is None else self._size(
+            contact_gap, "length", f"{what}.contact_gap", "m")
+        if law not in ("full", "thin"):
+            raise NetworkError(f"{what}.law: must be 'full' or 'thin', got {law!r}")
+        if area_from_gap(hc, r) / (math.pi * r * r) > UC_MAX:
+            raise NetworkError(f"{what}.contact_gap: {hc:g} m is too large for radius {r:g} m "
+                               f"(contact area ratio must be <= {UC_MAX})")
+        self._g.add_edge(u, v, key=name, kind="channel", length=L, radius=r, compliance=a,
+                         prewet=h0, contact_gap=hc, law=law)
+        self._edges[name] = (u, v)
+
+    def add_manifold(self, name: str, u: str, v: str, *, length, radius) -> None:
+        """Add a hollow manifold (rigid tube, Poiseuille flow, no storage)."""
+        what = f"manifold {name!r}"
+        self._new_name(name, "manifold")
+        self._ends(what, u, v)
+        L = self._size(length, "length", f"{what}.length", "m")
+        R = self._size(radius, "length", f"{what}.radius", "m")
+        self._g.add_edge(u, v, key=name, kind="manifold", length=L, radius=R)
+        self._edges[name] = (u, v)
+
+    def manifold_conductance(self, name: str) -> float:
+        """Poiseuille conductance ``pi R^4 / (8 mu L)`` (m^3/(Pa s)) of a manifold."""
+        d = self.edge(name)
+        return math.pi * d["radius"] ** 4 / (8.0 * self.viscosity * d["length"])
+
+    # ---------------------------------------------------------------------------------
+    # checks
+    # ---------------------------------------------------------------------------------
+    def pressure_nodes(self) -> list[str]:
+        """Nodes whose pressure is prescribed (pressure inlets and outlets)."""
+        return [n for n, d in self._g.nodes(data=True) if d["control"] == "pressure"]
+
+    def validate(self) -> "Network":
+        """Check the whole network; raise :class:`NetworkError` naming what is wrong."""
+        if not self._edges:
+            raise NetworkError("the network has no edges")
+        lonely = [n for n in self._g.nodes if self._g.degree(n) == 0]
+        if lonely:
+            raise NetworkError(f"node(s) {', '.join(map(repr, lonely))} have no edges")
+        for comp in nx.weakly_connected_components(self._g):
+            if not any(self._g.nodes[n]["control"] == "pressure" for n in comp):
+                names = sorted(comp)
+                shown = ", ".join(map(repr, names[:6])) + (" ..." if len(names) > 6 else "")
+                raise NetworkError(f"a connected part of the network has no pressure boundary "
+                                   f"(inlet with pressure= or outlet): nodes {shown}")
+        for name, valve in self.valves.items():
+            self._check_valve(name, valve)
+        return self
+
+    def _check_valve(self, name, valve):  # extended by the valve module
+        pass
+
+    # ---------------------------------------------------------------------------------
+    # networkx round trip
+    # ---------------------------------------------------------------------------------
+    def to_networkx(self) -> nx.MultiDiGraph:
+        """A copy of the graph with all attributes (schedules as Schedule objects)."""
+        g = self._g.copy()
+        g.graph["edge_order"] = list(self._edges)
+        g.graph["valves"] = {k: dict(v) for k, v in self.valves.items()}
+        g.graph["beams"] = {k: dict(v) for k, v in self.beams.items()}
+        return g
+
+    @classmethod
+    def from_networkx(cls, g: nx.MultiDiGraph) -> "Network":
+        """Build (and check) a Network from a graph with peelnet attributes.
+
+        Node attributes: ``kind`` (inlet/outlet/junction), ``control`` (pressure/flow),
+        ``schedule`` (a number, quantity, callable or Schedule), ``pos``. Edge attributes:
+        ``kind`` (channel/manifold) and its sizes; the edge key is its name (or a ``name``
+        attribute). Graph attributes: ``viscosity``, ``contact_gap``, ``valves``.
+        """
+        if not isinstance(g, (nx.MultiDiGraph, nx.DiGraph)):
+            raise NetworkError(f"from_networkx needs a networkx DiGraph or MultiDiGraph, "
+                               f"got {type(g).__name__}")
+        net = cls(viscosity=g.graph.get("viscosity", 1e-3),
+                  contact_gap=g.graph.get("contact_gap", DEFAULT_CONTACT_GAP))
+        for n, d in g.nodes(data=True):
+            kind = d.get("kind")
+            if kind == "inlet":
+                if d.get("control", "pressure") == "flow":
+                    net.add_inlet(n, flow=d["schedule"], pos=d.get("pos"))
+                else:
+                    net.add_inlet(n, pressure=d.get("schedule", d.get("pressure")),
+                                  pos=d.get("pos"))
+            elif kind == "outlet":
+                net.add_outlet(n, pressure=d.get("schedule", d.get("pressure", 0.0)),
+                               pos=d.get("pos"))
+            elif kind == "junction":
+                net.add_junction(n, pos=d.get("pos"))
+            else:
+                raise NetworkError(f"node {n!r}: kind must be one of {NODE_KINDS}, got {kind!r}")
+        edges: Iterable
+        if g.is_multigraph():
+            edges = list(g.edges(keys=True, data=True))
+        else:
+            edges = [(u, v, d.get("name"), d) for u, v, d in g.edges(data=True)]
+        order = {name: i for i, name in enumerate(g.graph.get("edge_order", []))}
+        edges.sort(key=lambda e: order.get(e[3].get("name", e[2]), len(order)))
+        for u, v, k, d in edges:
+            name = d.get("name", k)
+            kind = d.get("kind")
+            if kind == "channel":
+                net.add_channel(name, u, v, length=d["length"], radius=d["radius"],
+                                compliance=d["compliance"], prewet=d.get("prewet", 0.0),
+                                contact_gap=d.get("contact_gap"), law=d.get("law", "full"))
+            elif kind == "manifold":
+                net.add_manifold(name, u, v, length=d["length"], radius=d["radius"])
+            else:
+                raise NetworkError(f"edge {name!r}: kind must be one of {EDGE_KINDS}, "
+                                   f"got {kind!r}")
+        for name, vd in g.graph.get("valves", {}).items():
+            net.add_valve(name, **{k: v for k, v in vd.items() if k != "kind"})
+        for name, bd in g.graph.get("beams", {}).items():
+            net.add_beam(name, **{k: v for k, v in bd.items() if k != "kind"})
+        return net
+
+    def copy(self) -> "Network":
+        return Network.from_networkx(self.to_networkx())
+
+    def boundary_schedules(self) -> dict[str, Schedule]:
+        return {n: d["schedule"] for n, d in self._g.nodes(data=True) if d["schedule"] is not None}
+
+    def has_callables(self) -> bool:
+        return any(isinstance(s, Function) for s in self.boundary_schedules().values())
+
+    def pressure_scale(self) -> float:
+        """A pressure scale (Pa): the largest prescribed boundary pressure magnitude."""
+        vals = [d["schedule"].max_abs() for _, d in self._g.nodes(data=True)
+                if d["control"] == "pressure"]
+        return max(vals + [0.0])

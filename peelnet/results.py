@@ -1,0 +1,448 @@
+"""Results of a transient run: saved fields, time series, events, statistics, HDF5 files.
+
+A :class:`Result` holds plain arrays (no reference to the solver), so a result loaded
+from a file behaves exactly like the one returned by :func:`peelnet.simulate`. The
+:class:`Recorder` collects snapshots during a run and, when given a file, appends each
+one to HDF5 at once (resizable datasets, flushed), so an interrupted or failed run
+leaves a readable file holding every time saved so far.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import namedtuple
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import NetworkError, PeelnetError
+
+__all__ = ["Result", "EventTable", "Event", "Recorder", "load", "front_positions"]
+
+Event = namedtuple("Event", ["time", "kind", "element", "via"])
+
+
+class EventTable:
+    """Events of a run, sorted by time: ``time`` (s), ``kind``, ``element``, ``via``.
+
+    Kinds: ``front_reached`` (``element`` is the node reached, ``via`` the channel),
+    ``valve_closed`` / ``valve_opened`` (``element`` the valve).
+    """
+
+    def __init__(self, events=()):
+        self._ev = sorted((Event(float(t), str(k), str(e), str(v)) for t, k, e, v in events),
+                          key=lambda e: e.time)
+
+    def __len__(self):
+        return len(self._ev)
+
+    def __iter__(self):
+        return iter(self._ev)
+
+    def __getitem__(self, i):
+        return self._ev[i]
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.array([e.time for e in self._ev])
+
+    @property
+    def kind(self) -> list:
+        return [e.kind for e in self._ev]
+
+    @property
+    def element(self) -> list:
+        return [e.element for e in self._ev]
+
+    def where(self, kind=None, element=None) -> "EventTable":
+        """Events of a given kind and/or element."""
+        return EventTable([e for e in self._ev if (kind is None or e.kind == kind)
+                           and (element is None or e.element == element)])
+
+    def first(self, kind, element):
+        """Time of the first event of ``kind`` at ``element`` (nan if none)."""
+        sel = self.where(kind, element)
+        return sel[0].time if len(sel) else math.nan
+
+    def __repr__(self):
+        if not self._ev:
+            return "EventTable(empty)"
+        lines = [f"{'time (s)':>14}  {'kind':<14}  {'element':<16}  via"]
+        lines += [f"{e.time:14.6g}  {e.kind:<14}  {e.element:<16}  {e.via}" for e in self._ev]
+        return "\n".join(lines)
+
+
+def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
+    """Front position from the channel start (m) for each row of ``p`` (sub-cell).
+
+    The wet region attached to the start (or, if the start is dry, to the end) is
+    followed to its first dry cell; a cell is wet above ``pwet`` and above ``rel`` times
+    the pressure of the first cell on that side, which leaves out the partly filled front
+    cell and its precursor. ``p^3`` -- linear in distance near a porous-medium front -- is
+    extrapolated to zero through the last two wet cells. Rows with no dry cell give
+    ``nan``; rows with no wet cell give 0 (or ``length`` when the end node is the one at
+    higher pressure). This is the Python twin of the compiled front monitor.
+    """
+    from .stepper import FRONT_REL
+
+    rel = FRONT_REL if rel is None else rel
+    p = np.atleast_2d(np.asarray(p, float))
+    n_s, n = p.shape
+    out = np.full(n_s, np.nan)
+    for s in range(n_s):
+        row = p[s]
+        if np.all(row > pwet):
+            continue
+        if row[0] > pwet:
+            wet = row > max(pwet, rel * row[0])
+            k = int(np.argmin(wet)) if not wet.all() else n
+            a = k - 1
+            if a >= 1 and row[a - 1] > row[a]:
+                va, vb = row[a] ** 3, row[a - 1] ** 3
+                out[s] = z[a] + (z[a] - z[a - 1]) * va / (vb - va)
+            else:
+                out[s] = z[a] + 0.5 * w[a]
+        elif row[-1] > pwet:
+            wet = (row > max(pwet, rel * row[-1]))[::-1]
+            k = int(np.argmin(wet)) if not wet.all() else n
+            a = n - k
+            if a + 1 < n and row[a + 1] > row[a]:
+                va, vb = row[a] ** 3, row[a + 1] ** 3
+                out[s] = z[a] - (z[a + 1] - z[a]) * va / (vb - va)
+            else:
+                out[s] = z[a] - 0.5 * w[a]
+        else:
+            hi_end = (p_end is not None and p_start is not None and p_end[s] > p_start[s])
+            out[s] = length if hi_end else 0.0
+    return np.clip(out, 0.0, length)
+
+
+@dataclass
+class Result:
+    """Saved state of a transient run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n_saved,)
+        Saved times (s); 0 and the end time are always included.
+    events : EventTable
+    stats : dict
+        ``steps``, ``rejected``, ``newton_iterations``, ``jacobians``,
+        ``factorisations``, ``residuals``, ``wall_time``, ``compile_time``, ...
+    status : str
+        ``"complete"``, ``"interrupted"`` or ``"failed"``.
+    """
+
+    t: np.ndarray
+    meta: dict
+    p_cells: np.ndarray | None
+    a_cells: np.ndarray | None
+    node_p: np.ndarray
+    edge_q: np.ndarray
+    bvol: np.ndarray
+    vol: np.ndarray
+    events: EventTable = field(default_factory=EventTable)
+    stats: dict = field(default_factory=dict)
+    status: str = "complete"
+    extra: dict = field(default_factory=dict)
+
+    # -- lookup ------------------------------------------------------------------------
+    def _channel(self, edge):
+        ch = self.meta["channels"]
+        if edge not in ch:
+            kind = self.meta["edges"].get(edge, {}).get("kind")
+            if kind:
+                raise NetworkError(f"edge {edge!r} is a {kind}, not a peeling channel")
+            raise NetworkError(f"unknown channel {edge!r}")
+        return ch[edge]
+
+    def _field(self, arr, edge, what):
+        c = self._channel(edge)
+        if arr is None or c.get("stored") is False:
+            raise PeelnetError(f"{what} of channel {edge!r} was not stored in this run "
+                               f"(see simulate(..., outputs=...))")
+        col = c["store_offset"]
+        return arr[:, col:col + c["n"]]
+
+    @property
+    def channels(self) -> list:
+        return list(self.meta["channels"])
+
+    @property
+    def nodes(self) -> list:
+        return list(self.meta["nodes"])
+
+    @property
+    def edges(self) -> list:
+        return list(self.meta["edges"])
+
+    # -- fields ------------------------------------------------------------------------
+    def z(self, edge: str) -> np.ndarray:
+        """Cell-centre positions of channel ``edge`` from its start node (m)."""
+        c = self._channel(edge)
+        return np.asarray(self.meta["z"][c["offset"]:c["offset"] + c["n"]])
+
+    def widths(self, edge: str) -> np.ndarray:
+        c = self._channel(edge)
+        return np.asarray(self.meta["w"][c["offset"]:c["offset"] + c["n"]])
+
+    def pressure(self, edge: str) -> np.ndarray:
+        """Cell pressures of channel ``edge``, shape (n_saved, n_cells) (Pa)."""
+        return self._field(self.p_cells, edge, "pressure")
+
+    def area(self, edge: str) -> np.ndarray:
+        """Stored gap area of channel ``edge``, shape (n_saved, n_cells) (m^2)."""
+        return self._field(self.a_cells, edge, "area")
+
+    def gap(self, edge: str) -> np.ndarray:
+        """Gap width of channel ``edge``, shape (n_saved, n_cells) (m)."""
+        r = self._channel(edge)["radius"]
+        u = self.area(edge) / (math.pi * r * r)
+        return r * u / (np.sqrt(1.0 + u) + 1.0)
+
+    # -- series ------------------------------------------------------------------------
+    def node_pressure(self, node: str) -> np.ndarray:
+        """Pressure at ``node`` at the saved times (Pa)."""
+        try:
+            j = self.meta["nodes"][node]["index"]
+        except KeyError:
+            raise NetworkError(f"unknown node {node!r}") from None
+        return self.node_p[:, j]
+
+    def flow(self, edge: str, where: str = "start") -> np.ndarray:
+        """Volume flow in ``edge`` at the saved times (m^3/s), positive start -> end.
+
+        ``where``: ``"start"`` or ``"end"`` of the edge (they differ while a channel
+        fills), or ``"mean"``.
+        """
+        try:
+            j = self.meta["edges"][edge]["index"]
+        except KeyError:
+            raise NetworkError(f"unknown edge {edge!r}") from None
+        if where == "start":
+            return self.edge_q[:, j, 0]
+        if where == "end":
+            return self.edge_q[:, j, 1]
+        if where == "mean":
+            return self.edge_q[:, j, :].mean(axis=1)
+        raise ValueError(f"flow: where must be 'start', 'end' or 'mean', got {where!r}")
+
+    def front(self, edge: str) -> np.ndarray:
+        """Front position of channel ``edge`` from its start node (m), sub-cell accurate.
+
+        ``nan`` at times when the channel has no dry part.
+        """
+        c = self._channel(edge)
+        p = self.pressure(edge)
+        return front_positions(p, self.z(edge), self.widths(edge), c["length"],
+                               self.meta["p_wet"], self.node_pressure(c["u"]),
+                               self.node_pressure(c["v"]))
+
+    def volume(self, edge: str | None = None) -> np.ndarray:
+        """Fluid volume stored in all gaps (or in channel ``edge``) at saved times (m^3)."""
+        if edge is None:
+            return self.vol
+        return (self.area(edge) * self.widths(edge)).sum(axis=1)
+
+    def boundary_volume(self, node: str) -> np.ndarray:
+        """Cumulative volume that entered the network through boundary ``node`` (m^3)."""
+        b = self.meta["boundaries"]
+        if node not in b:
+            raise NetworkError(f"{node!r} is not a boundary node (boundaries: {', '.join(b)})")
+        return self.bvol[:, b.index(node)]
+
+    def mass_balance_error(self) -> float:
+        """max_t |V(t) - V(0) - sum_b B_b(t)| / max(max_t V, max_t sum |B|)."""
+        net_in = self.bvol.sum(axis=1) if self.bvol.size else np.zeros_like(self.vol)
+        defect = np.abs(self.vol - self.vol[0] - net_in)
+        scale = max(float(np.max(np.abs(self.vol))), float(np.max(np.abs(self.bvol), initial=0)),
+                    1e-300)
+        return float(defect.max() / scale)
+
+    def final(self) -> dict:
+        """Node pressures and edge flows at the last saved time."""
+        return {"pressures": {n: float(self.node_pressure(n)[-1]) for n in self.nodes},
+                "flows": {e: float(self.flow(e)[-1]) for e in self.edges}}
+
+    def __repr__(self):
+        return (f"<Result {self.status}: {self.t.size} saved times to t = {self.t[-1]:g} s, "
+                f"{len(self.channels)} channels, {self.stats.get('steps', '?')} steps>")
+
+    # -- files -------------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the result to an HDF5 file (read it back with :func:`peelnet.load`)."""
+        rec = Recorder(self.meta, path=path, store_fields=self.p_cells is not None,
+                       scene_text=self.extra.get("scene_text"))
+        for k in range(self.t.size):
+            rec.append(self.t[k], None if self.p_cells is None else self.p_cells[k],
+                       None if self.a_cells is None else self.a_cells[k], self.node_p[k],
+                       self.edge_q[k], self.bvol[k], self.vol[k])
+        rec.finish(self.status, self.events, self.stats, self.extra)
+
+
+class Recorder:
+    """Collects snapshots of a run in memory and, optionally, appends them to HDF5."""
+
+    def __init__(self, meta: dict, path=None, store_fields: bool = True, scene_text=None):
+        self.meta = meta
+        self.store_fields = store_fields
+        self.t, self.p, self.a, self.node_p, self.edge_q, self.bvol, self.vol = \
+            [], [], [], [], [], [], []
+        self.path = path
+        self._h5 = None
+        if path is not None:
+            import h5py
+
+            from . import __version__
+
+            f = h5py.File(path, "w")
+            f.attrs["peelnet_version"] = __version__
+            f.attrs["format"] = "peelnet-result-1"
+            f.attrs["status"] = "running"
+            small = {k: v for k, v in meta.items() if k not in ("z", "w")}
+            f.create_dataset("meta", data=json.dumps(_jsonable(small)))
+            f.create_dataset("mesh/z", data=np.asarray(meta["z"], dtype=float))
+            f.create_dataset("mesh/w", data=np.asarray(meta["w"], dtype=float))
+            if scene_text is not None:
+                f.create_dataset("scene", data=scene_text)
+            nc = meta["n_stored_cells"]
+            nn, ne, nb = len(meta["nodes"]), len(meta["edges"]), len(meta["boundaries"])
+            mk = lambda name, shape: f.create_dataset(  # noqa: E731
+                name, shape=(0,) + shape, maxshape=(None,) + shape, dtype="f8",
+                chunks=(max(1, min(64, 2 ** 20 // max(8 * int(np.prod(shape or (1,))), 1))),)
+                + shape)
+            mk("t", ())
+            if store_fields:
+                mk("fields/pressure", (nc,))
+                mk("fields/area", (nc,))
+            mk("nodes/pressure", (nn,))
+            mk("edges/flow", (ne, 2))
+            mk("boundary/volume", (nb,))
+            mk("volume", ())
+            f.flush()
+            self._h5 = f
+
+    def append(self, t, p, a, node_p, edge_q, bvol, vol):
+        self.t.append(float(t))
+        if self.store_fields:
+            self.p.append(np.array(p, dtype=float))
+            self.a.append(np.array(a, dtype=float))
+        self.node_p.append(np.array(node_p, dtype=float))
+        self.edge_q.append(np.array(edge_q, dtype=float))
+        self.bvol.append(np.array(bvol, dtype=float))
+        self.vol.append(float(vol))
+        f = self._h5
+        if f is not None:
+            k = len(self.t)
+            items = [("t", t), ("nodes/pressure", node_p), ("edges/flow", edge_q),
+                     ("boundary/volume", bvol), ("volume", vol)]
+            if self.store_fields:
+                items += [("fields/pressure", p), ("fields/area", a)]
+            for name, val in items:
+                ds = f[name]
+                ds.resize(k, axis=0)
+                ds[k - 1] = val
+            f.flush()
+
+    def result(self, status="complete", events=None, stats=None, extra=None) -> Result:
+        n = len(self.t)
+        stack = lambda xs, shape: np.array(xs, dtype=float).reshape((n,) + shape)  # noqa
+        m = self.meta
+        return Result(
+            t=np.array(self.t, dtype=float), meta=m,
+            p_cells=stack(self.p, (m["n_stored_cells"],)) if self.store_fields else None,
+            a_cells=stack(self.a, (m["n_stored_cells"],)) if self.store_fields else None,
+            node_p=stack(self.node_p, (len(m["nodes"]),)),
+            edge_q=stack(self.edge_q, (len(m["edges"]), 2)),
+            bvol=stack(self.bvol, (len(m["boundaries"]),)),
+            vol=np.array(self.vol, dtype=float),
+            events=events if events is not None else EventTable(),
+            stats=stats or {}, status=status, extra=extra or {})
+
+    def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
+        res = self.result(status, events, stats, extra)
+        f = self._h5
+        if f is not None:
+            ev = list(res.events)
+            dt = np.dtype([("time", "f8"), ("kind", "S32"), ("element", "S128"),
+                           ("via", "S128")])
+            arr = np.array([(e.time, e.kind.encode(), e.element.encode(), e.via.encode())
+                            for e in ev], dtype=dt)
+            if "events" in f:
+                del f["events"]
+            f.create_dataset("events", data=arr, dtype=dt)
+            for key, val in (("stats", res.stats), ("extra", res.extra)):
+                if key in f:
+                    del f[key]
+                f.create_dataset(key, data=json.dumps(_jsonable(val)))
+            f.attrs["status"] = status
+            f.flush()
+            f.close()
+            self._h5 = None
+        return res
+
+    def close(self, status):
+        """Mark the file with ``status`` and close it (after a failure or interrupt)."""
+        if self._h5 is not None:
+            self._h5.attrs["status"] = status
+            self._h5.flush()
+            self._h5.close()
+            self._h5 = None
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return repr(x)
+    return x
+
+
+def load(path) -> Result:
+    """Read a result written by :meth:`Result.save` or a run with an output file.
+
+    A file from an interrupted or failed run loads with the times saved before it
+    stopped (``result.status`` says which).
+    """
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise PeelnetError(f"{path}: cannot open as a peelnet result file ({exc})") from None
+    with f:
+        if f.attrs.get("format") != "peelnet-result-1":
+            raise PeelnetError(f"{path}: not a peelnet result file")
+        meta = json.loads(f["meta"][()])
+        meta["z"] = np.array(f["mesh/z"][:])
+        meta["w"] = np.array(f["mesh/w"][:])
+        n = f["t"].shape[0]
+        # datasets are resized one after the other: keep the prefix all of them hold
+        names = ["t", "nodes/pressure", "edges/flow", "boundary/volume", "volume"]
+        has_fields = "fields/pressure" in f
+        if has_fields:
+            names += ["fields/pressure", "fields/area"]
+        n = min(f[k].shape[0] for k in names)
+        get = lambda k: np.array(f[k][:n])  # noqa: E731
+        events = EventTable()
+        if "events" in f:
+            events = EventTable([(r["time"], r["kind"].decode(), r["element"].decode(),
+                                  r["via"].decode()) for r in f["events"][:]])
+        stats = json.loads(f["stats"][()]) if "stats" in f else {}
+        extra = json.loads(f["extra"][()]) if "extra" in f else {}
+        status = str(f.attrs.get("status", "unknown"))
+        if status == "running":
+            status = "interrupted"
+        return Result(t=get("t"), meta=meta,
+                      p_cells=get("fields/pressure") if has_fields else None,
+                      a_cells=get("fields/area") if has_fields else None,
+                      node_p=get("nodes/pressure"), edge_q=get("edges/flow"),
+                      bvol=get("boundary/volume"), vol=get("volume"), events=events,
+                      stats=stats, status=status, extra=extra)

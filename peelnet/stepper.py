@@ -1,0 +1,496 @@
+r"""The time loop: adaptive implicit steps with Newton, in compiled code.
+
+The discrete network is a DAE in conservative form: ``d/dt V(y) = F(y, t)`` for cells
+(``V`` the stored volume), ``0 = F(y, t)`` for nodes. Steps, with ``V`` conserved:
+
+* implicit Euler (``"euler"``): ``V_{n+1} - V_n = h F_{n+1}``;
+* variable-step BDF2 (``"bdf2"``, ratio ``w = h_n / h_{n-1}``):
+  ``V_{n+1} - c_1 V_n + c_2 V_{n-1} = h (1+w)/(1+2w) F_{n+1}`` with
+  ``c_1 = (1+w)^2/(1+2w)``, ``c_2 = w^2/(1+2w)``.
+
+Both are L-stable. Implicit Euler keeps the discrete maximum principle for any step
+(monotone fluxes, increasing storage); BDF2 does not guarantee it (its ``-c_2`` weight)
+and is measured instead (``tests/test_stepper.py``). Boundary volumes are integrated with
+the same formula as ``V``, so ``sum V - sum B`` is invariant up to the Newton residual.
+
+Local errors come from divided differences of the accepted history (the predictor
+difference): ``h/(h+h_1) (y - P_1)`` for Euler and
+``h (h+h_1) / ((2h+h_1)(h+h_1+h_2)) (y - P_2)`` for BDF2, measured in the weighted RMS
+norm ``|e_i| / (atol + rtol max(|y_n|, |y_{n+1}|))``. After a restart (start, or a
+schedule breakpoint) Euler's first step compares with ``h y'_n``.
+
+:func:`advance` runs steps until ``t_stop``, a breakpoint it must land on, a callable
+boundary value it needs from Python, a step budget, or a failure, and returns a status.
+All loop state lives in the ``st``/``ist`` arrays and the history, so a call can resume
+where the previous one returned.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from ._jit import jit
+from .kernels import assemble, schedule_value
+from .linalg import factor, solve
+
+# ---- option slots (fo: float options, io: int options) ---------------------------------
+RTOL, ATOL, DT_MAX, DT_MIN, SAFETY, FAC_MAX, FAC_MIN, KAPPA, MASS_TOL, FLUSH, H_RESTART, \
+    P_WET, FIXED = range(13)
+N_FO = 13
+METHOD, MAXIT, REUSE, MAX_STEPS, N_CH_MON = range(5)
+N_IO = 5
+
+# ---- state slots (st: floats, ist: ints) -----------------------------------------------
+T, H, H_KEEP, ATOL_EFF, PMAX, FUN_T, T_REQ, LAST_ERR, JAC_HB, LAST_DX = range(10)
+N_ST = 10
+NHIST, STEPS, REJECTED, NEWTON, NJAC, NFAC, NRES, NFAIL, JAC_VALID, NEV, ORDER, \
+    CALL_STEPS, FAIL_WHERE = range(13)
+N_IST = 13
+
+# ---- status codes ----------------------------------------------------------------------
+DONE, NEED_BC, BUDGET, FAIL_STEP, FAIL_NONFINITE, EVENTS_FULL = range(6)
+STATUS_TEXT = {
+    DONE: "reached the stop time",
+    NEED_BC: "needs callable boundary values",
+    BUDGET: "step budget of this call used",
+    FAIL_STEP: "step size fell below the minimum (Newton or error test kept failing)",
+    FAIL_NONFINITE: "non-finite values in the solution",
+    EVENTS_FULL: "event buffer full",
+}
+
+METHODS = {"euler": 0, "bdf2": 1}
+
+#: A cell counts as wet for front tracking above this fraction of the pressure at the
+#: channel end being filled: it skips the partly filled front cell and its precursor,
+#: whose p^3 lies below the linear front profile (measured: 0.09 cells worst error
+#: against the similarity solution, ``tests/test_similarity.py``).
+FRONT_REL = 0.03
+
+Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
+                           "R", "dx", "y", "ypred", "err", "Vhist", "scale", "ydot",
+                           "funvals", "bvals"])
+Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir", "bps",
+                             "bp_jump"])
+Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
+Mon = namedtuple("Mon", ["ch_off", "z_end", "w_first", "w_last", "cell_z", "k_s", "k_e",
+                         "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem"])
+
+
+def make_work(system, n_fun_vals: int) -> Work:
+    n_p = system.n_p
+    K = system.kern
+    nnz = system.nnz
+    n_dir = len(system.dirichlet)
+    z = lambda k: np.zeros(k)  # noqa: E731
+    return Work(P=z(n_p + n_dir), q=z(len(system.flows)), F=z(n_p), dF=z(nnz),
+                V=z(K.n_cells), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
+                cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
+                ypred=z(n_p), err=z(n_p), Vhist=z(K.n_cells), scale=z(n_p), ydot=z(n_p),
+                funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd))
+
+
+# ---------------------------------------------------------------------------------------
+# small compiled helpers
+# ---------------------------------------------------------------------------------------
+
+@jit
+def _fill_bc(S, Wk, n_p, t, from_left):
+    n_b = S.is_fun.size
+    for b in range(n_b):
+        if S.is_fun[b]:
+            v = Wk.funvals[b]
+        else:
+            v = schedule_value(S.offs, S.times, S.left, S.right, b, t, from_left)
+        Wk.bvals[b] = v
+        if b < S.n_dir:
+            Wk.P[n_p + b] = v
+        else:
+            Wk.q[b - S.n_dir] = v
+
+
+@jit
+def _wrms(x, scale, n):
+    s = 0.0
+    for i in range(n):
+        r = x[i] / scale[i]
+        s += r * r
+    return math.sqrt(s / max(n, 1))
+
+
+@jit
+def _residual(K, Wk, hb, n_p):
+    nc = K.n_cells
+    for i in range(nc):
+        Wk.R[i] = Wk.V[i] - Wk.Vhist[i] - hb * Wk.F[i]
+    for i in range(nc, n_p):
+        Wk.R[i] = -hb * Wk.F[i]
+
+
+@jit
+def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
+    """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success."""
+    maxit = io[MAXIT]
+    reuse = io[REUSE] != 0
+    kappa = fo[KAPPA]
+    flush = fo[FLUSH]
+    nold = 0.0
+    rate = -1.0
+    inc_ok = False
+    fresh = False
+    y = Wk.y
+    for it in range(maxit + 1):
+        for i in range(n_p):
+            Wk.P[i] = y[i]
+        need_jac = False
+        if not inc_ok:
+            need_jac = (not reuse) or ist[JAC_VALID] == 0
+        assemble(K, Wk.P, Wk.q, need_jac, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG,
+                 Wk.cJ)
+        ist[NRES] += 1
+        _residual(K, Wk, hb, n_p)
+        if inc_ok:
+            # increments have converged; accept once the global mass defect is negligible
+            sres = 0.0
+            svol = 0.0
+            for i in range(n_p):
+                sres += Wk.R[i]
+            for i in range(K.n_cells):
+                svol += abs(Wk.V[i])
+            for b in range(Wk.bflux.size):
+                svol += hb * abs(Wk.bflux[b])
+            if abs(sres) <= fo[MASS_TOL] * svol or it == maxit:
+                return 0
+        if it == maxit:
+            return 1
+        if need_jac:
+            ist[NJAC] += 1
+            ist[JAC_VALID] = 1
+            fresh = True
+        if need_jac or st[JAC_HB] != hb:
+            for j in range(Wk.Jd.size):
+                Wk.Jd[j] = Wk.dV[j] - hb * Wk.dF[j]
+            st[JAC_HB] = hb
+            ist[NFAC] += 1
+            if factor(LP, LW, Wk.Jd) != 0:
+                ist[JAC_VALID] = 0
+                ist[FAIL_WHERE] = 1
+                return 1
+        for i in range(n_p):
+            Wk.R[i] = -Wk.R[i]
+        solve(LP, LW, Wk.Jd, Wk.R, Wk.dx)
+        ist[NEWTON] += 1
+        for i in range(n_p):
+            yi = y[i] + Wk.dx[i]
+            if abs(yi) < flush:
+                yi = 0.0
+            y[i] = yi
+        nd = _wrms(Wk.dx, Wk.scale, n_p)
+        st[LAST_DX] = nd
+        if not np.isfinite(nd):
+            ist[JAC_VALID] = 0
+            ist[FAIL_WHERE] = 2
+            return 1
+        if it > 0:
+            rate = nd / nold if nold > 0 else 0.0
+            if rate >= 0.9:
+                if reuse and not fresh:
+                    ist[JAC_VALID] = 0
+                ist[FAIL_WHERE] = 3
+                return 1
+        if nd == 0.0 or (rate >= 0.0 and rate / (1.0 - rate) * nd < kappa) or \
+                (rate < 0.0 and nd < 0.1 * kappa):
+            inc_ok = True
+        nold = nd
+    return 1
+
+
+@jit
+def _ydot(K, LP, LW, Wk, ist, n_p):
+    """y' at the current P (cells: F / V'; nodes: 0) for the restart error estimate."""
+    assemble(K, Wk.P, Wk.q, True, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG, Wk.cJ)
+    ist[NRES] += 1
+    ist[JAC_VALID] = 1
+    for i in range(K.n_cells):
+        Wk.ydot[i] = Wk.F[i] / Wk.dV[K.cell_pos[i, 0]]
+    for i in range(K.n_cells, n_p):
+        Wk.ydot[i] = 0.0
+
+
+@jit
+def _front_of(P, o, e, z, wlast, k, from_start):
+    """Sub-cell front position from the channel start, given the first dry cell ``k``.
+
+    ``p^3`` (linear in distance near a porous-medium front) is extrapolated to zero
+    through the last two wet cells; beyond the channel when every cell is wet.
+    """
+    if from_start:
+        if k == 0:
+            return 0.0
+        a = o + k - 1
+        va = P[a] ** 3
+        if k >= 2:
+            vb = P[a - 1] ** 3
+            if vb > va:
+                return z[a] + (z[a] - z[a - 1]) * va / (vb - va)
+        return z[a] + 0.5 * wlast
+    n = e - o
+    if k == 0:
+        return z[e - 1] + 0.5 * wlast
+    a = e - k
+    va = P[a] ** 3
+    if k >= 2:
+        vb = P[a + 1] ** 3
+        if vb > va:
+            return z[a] - (z[a + 1] - z[a]) * va / (vb - va)
+    return z[a] - 0.5 * (z[o + 1] - z[o] if n > 1 else 0.0)
+
+
+@jit
+def _scan(P, first, step, n, k, pwet, rel):
+    """First dry cell counted from ``first`` in direction ``step`` (incremental update).
+
+    Wet means above ``pwet`` and above ``rel`` times the pressure of the first cell.
+    """
+    thr = max(pwet, rel * P[first])
+    if not P[first] > pwet:
+        return 0
+    while k < n and P[first + step * k] > thr:
+        k += 1
+    while k > 0 and not P[first + step * (k - 1)] > thr:
+        k -= 1
+    return k
+
+
+@jit
+def _monitor(Mo, P, fo, io, t0, t1, ist):
+    """Front-arrival events: the front from one end of a channel reaches the other end.
+
+    The arrival time is interpolated inside the step with ``front^2`` linear in time
+    (fronts move like sqrt(t)).
+    """
+    pwet = fo[P_WET]
+    rel = FRONT_REL
+    for c in range(io[N_CH_MON]):
+        o = Mo.ch_off[c]
+        e = Mo.ch_off[c + 1]
+        n = e - o
+        L = Mo.z_end[c]
+        for side in range(2):
+            done = Mo.done_s if side == 0 else Mo.done_e
+            if done[c] != 0:
+                continue
+            if side == 0:
+                k = _scan(P, o, 1, n, Mo.k_s[c], pwet, rel)
+                Mo.k_s[c] = k
+                f = _front_of(P, o, e, Mo.cell_z, Mo.w_last[c], k, True)
+                prev = Mo.f_s[c]
+                other = Mo.f_e[c]
+            else:
+                k = _scan(P, e - 1, -1, n, Mo.k_e[c], pwet, rel)
+                Mo.k_e[c] = k
+                f = L - _front_of(P, o, e, Mo.cell_z, Mo.w_first[c], k, False)
+                prev = Mo.f_e[c]
+                other = Mo.f_s[c]
+            if k == 0:
+                f = 0.0
+            if k == n or f >= L:
+                f = max(f, L)
+                if other <= 0.0:  # a single front crossed the channel
+                    tt = t1
+                    if f > prev:
+                        tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
+                        tt = min(max(tt, t0), t1)
+                    m = ist[NEV]
+                    if m < Mo.ev_t.size:
+                        Mo.ev_t[m] = tt
+                        Mo.ev_kind[m] = side
+                        Mo.ev_elem[m] = c
+                        ist[NEV] = m + 1
+                done[c] = 1
+            if side == 0:
+                Mo.f_s[c] = max(f, 0.0)
+            else:
+                Mo.f_e[c] = max(f, 0.0)
+
+
+# ---------------------------------------------------------------------------------------
+# the loop
+# ---------------------------------------------------------------------------------------
+
+@jit
+def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
+    """Advance until ``t_stop`` (landing on it exactly). Returns a status code."""
+    n_p = K.n_p
+    nc = K.n_cells
+    Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    bps = S.bps
+    ist[CALL_STEPS] = 0
+    while True:
+        t = st[T]
+        if t >= t_stop:
+            return DONE
+        if ist[CALL_STEPS] >= io[MAX_STEPS]:
+            return BUDGET
+        # -- step size and landing target --------------------------------------------------
+        target = t_stop
+        jb = -1
+        for j in range(bps.size):
+            if bps[j] > t:
+                if bps[j] < target:
+                    target = bps[j]
+                    jb = j
+                break
+        h = min(st[H], fo[DT_MAX])
+        if h < fo[DT_MIN]:
+            return FAIL_STEP
+        if t + 1.05 * h >= target:
+            st[H_KEEP] = h
+            h = target - t
+            t_new = target
+            landing = True
+        else:
+            t_new = t + h
+            landing = False
+            st[H_KEEP] = 0.0
+        # -- boundary values at the end of the step (limit from the left) ------------------
+        if S.is_fun.size > 0:
+            needs = False
+            for b in range(S.is_fun.size):
+                if S.is_fun[b]:
+                    needs = True
+            if needs and st[FUN_T] != t_new:
+                st[T_REQ] = t_new
+                return NEED_BC
+        _fill_bc(S, Wk, n_p, t_new, True)
+        # -- scheme coefficients -----------------------------------------------------------
+        nh = ist[NHIST]
+        bdf = io[METHOD] == 1 and nh >= 3
+        h1 = Tn[0] - Tn[1] if nh >= 2 else 0.0
+        h2 = Tn[1] - Tn[2] if nh >= 3 else 0.0
+        if bdf:
+            w = h / h1
+            c1 = (1.0 + w) * (1.0 + w) / (1.0 + 2.0 * w)
+            c2 = w * w / (1.0 + 2.0 * w)
+            hb = h * (1.0 + w) / (1.0 + 2.0 * w)
+            for i in range(nc):
+                Wk.Vhist[i] = c1 * Vh[0, i] - c2 * Vh[1, i]
+        else:
+            c1 = 1.0
+            c2 = 0.0
+            hb = h
+            for i in range(nc):
+                Wk.Vhist[i] = Vh[0, i]
+        # -- predictor and error weights -----------------------------------------------------
+        if nh >= 3 and bdf:
+            t0 = Tn[0]
+            t1 = Tn[1]
+            t2 = Tn[2]
+            l0 = (t_new - t1) * (t_new - t2) / ((t0 - t1) * (t0 - t2))
+            l1 = (t_new - t0) * (t_new - t2) / ((t1 - t0) * (t1 - t2))
+            l2 = (t_new - t0) * (t_new - t1) / ((t2 - t0) * (t2 - t1))
+            for i in range(n_p):
+                Wk.ypred[i] = l0 * Y[0, i] + l1 * Y[1, i] + l2 * Y[2, i]
+        elif nh >= 2:
+            r = h / h1
+            for i in range(n_p):
+                Wk.ypred[i] = Y[0, i] + r * (Y[0, i] - Y[1, i])
+        else:
+            for i in range(n_p):
+                Wk.P[i] = Y[0, i]
+            _ydot(K, LP, LW, Wk, ist, n_p)
+            for i in range(n_p):
+                Wk.ypred[i] = Y[0, i]
+        atol = st[ATOL_EFF]
+        rtol = fo[RTOL]
+        for i in range(n_p):
+            Wk.y[i] = Wk.ypred[i]
+            Wk.scale[i] = atol + rtol * abs(Y[0, i])
+        # -- Newton ----------------------------------------------------------------------------
+        fail = _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p)
+        if fail != 0 and io[REUSE] != 0 and ist[JAC_VALID] == 0:
+            # the reused Jacobian was stale: refresh it once at the same step size
+            for i in range(n_p):
+                Wk.y[i] = Wk.ypred[i]
+            fail = _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p)
+        if fail != 0:
+            ist[NFAIL] += 1
+            ist[REJECTED] += 1
+            ist[JAC_VALID] = 0
+            st[H] = 0.25 * h
+            continue
+        # -- local error -------------------------------------------------------------------------
+        for i in range(n_p):
+            Wk.scale[i] = atol + rtol * max(abs(Y[0, i]), abs(Wk.y[i]))
+        if bdf:
+            cf = h * (h + h1) / ((2.0 * h + h1) * (h + h1 + h2))
+            for i in range(n_p):
+                Wk.err[i] = cf * (Wk.y[i] - Wk.ypred[i])
+            q = 2
+        elif nh >= 2:
+            cf = h / (h + h1)
+            for i in range(n_p):
+                Wk.err[i] = cf * (Wk.y[i] - Wk.ypred[i])
+            q = 1
+        else:
+            for i in range(nc):
+                Wk.err[i] = 0.5 * (Wk.y[i] - Y[0, i] - h * Wk.ydot[i])
+            for i in range(nc, n_p):
+                Wk.err[i] = 0.0
+            q = 1
+        en = _wrms(Wk.err, Wk.scale, n_p)
+        st[LAST_ERR] = en
+        if not np.isfinite(en):
+            return FAIL_NONFINITE
+        if fo[FIXED] > 0.0:
+            en = 0.0
+        if en > 1.0:
+            ist[REJECTED] += 1
+            fac = max(fo[FAC_MIN], fo[SAFETY] * en ** (-1.0 / (q + 1)))
+            st[H] = h * fac
+            continue
+        # -- accept ----------------------------------------------------------------------------
+        for i in range(n_p):
+            Y[2, i] = Y[1, i]
+            Y[1, i] = Y[0, i]
+            Y[0, i] = Wk.y[i]
+        Tn[2] = Tn[1]
+        Tn[1] = Tn[0]
+        Tn[0] = t_new
+        for i in range(nc):
+            Vh[1, i] = Vh[0, i]
+            Vh[0, i] = Wk.V[i]
+        for b in range(Bh.shape[1]):
+            bn = c1 * Bh[0, b] - c2 * Bh[1, b] + hb * Wk.bflux[b]
+            Bh[1, b] = Bh[0, b]
+            Bh[0, b] = bn
+        pm = st[PMAX]
+        for i in range(n_p):
+            if abs(Wk.y[i]) > pm:
+                pm = abs(Wk.y[i])
+        st[PMAX] = pm
+        st[T] = t_new
+        ist[STEPS] += 1
+        ist[CALL_STEPS] += 1
+        ist[ORDER] = q
+        fac = fo[FAC_MAX] if en == 0.0 else min(fo[FAC_MAX], fo[SAFETY] * en ** (-1.0 / (q + 1)))
+        hn = h * fac
+        if landing and st[H_KEEP] > hn:
+            hn = st[H_KEEP]
+        if jb >= 0 and t_new == bps[jb]:
+            ist[NHIST] = 1
+            if S.bp_jump[jb]:
+                hn = min(hn, fo[H_RESTART])
+        else:
+            ist[NHIST] = min(nh + 1, 3)
+        if fo[FIXED] > 0.0:
+            hn = fo[FIXED]
+        st[H] = hn
+        if io[N_CH_MON] > 0:
+            for i in range(n_p):
+                Wk.P[i] = Y[0, i]
+            _monitor(Mo, Wk.P, fo, io, Tn[1], t_new, ist)
+            if ist[NEV] >= Mo.ev_t.size:
+                return EVENTS_FULL

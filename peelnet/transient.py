@@ -1,0 +1,580 @@
+"""``simulate``: the front door of transient runs, and the :class:`Stepper` it drives.
+
+``simulate(net, t_end, ...)`` discretises the network, builds the initial state, runs
+the compiled loop (:func:`peelnet.stepper.advance`) save time by save time, and
+collects a :class:`~peelnet.results.Result`. The :class:`Stepper` can also be driven by
+hand (``init`` then ``advance_to``). Options, work arrays and loop state live apart:
+``fo``/``io`` (options), :class:`~peelnet.stepper.Work` (buffers) and
+``st``/``ist``/history (state).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import stepper as S
+from .discretise import System, breakpoints, discretise, schedule_tables
+from .errors import NetworkError, SolverError
+from .kernels import cell_areas, face_fluxes
+from .linalg import make_plan, make_work as make_lin_work
+from .results import EventTable, Recorder, Result
+from .schedules import Function
+
+__all__ = ["simulate", "Stepper", "Options"]
+
+
+@dataclass(frozen=True)
+class Options:
+    """Step-control options (all have working defaults).
+
+    Attributes
+    ----------
+    method : {"bdf2", "euler"}
+        Time integrator (both L-stable; Euler keeps the discrete maximum principle).
+    rtol, atol : float
+        Local error tolerances; ``atol`` in Pa (default ``rtol * pressure scale``).
+    dt_max, dt_min, first_step : float
+        Step bounds (s); ``first_step`` also caps the step after a boundary jump.
+    jacobian : {"fresh", "reuse"}
+        Full Newton (new Jacobian every iteration), or simplified Newton that keeps the
+        Jacobian and its factors across iterations and steps until convergence slows.
+    newton_tol : float
+        Newton stops when the estimated remaining error is below this fraction of the
+        local error tolerance.
+    mass_tol : float
+        ...and the step's global mass defect is below this fraction of the stored volume.
+    max_newton : int
+        Newton iterations per step attempt.
+    wet_fraction : float
+        A cell is wet above ``wet_fraction * pressure scale`` (fronts and events).
+    flush : float
+        Pressures below ``flush * pressure scale`` in magnitude are set to zero (keeps
+        subnormal floats out of an exponentially thin far tail).
+    steps_per_call : int
+        Steps between returns to Python (progress bar, budgets, Ctrl-C).
+    fixed_step : float, optional
+        Take steps of this size with no error control (convergence studies); steps
+        still land on breakpoints and save times.
+    """
+
+    method: str = "bdf2"
+    rtol: float = 1e-4
+    atol: float | None = None
+    dt_max: float = math.inf
+    dt_min: float = 0.0
+    first_step: float | None = None
+    jacobian: str = "fresh"
+    newton_tol: float = 0.01
+    mass_tol: float = 1e-12
+    max_newton: int = 8
+    wet_fraction: float = 1e-6
+    flush: float = 1e-30
+    steps_per_call: int = 2000
+    fixed_step: float | None = None
+
+    def check(self):
+        if self.method not in S.METHODS:
+            raise ValueError(f"method must be one of {sorted(S.METHODS)}, got {self.method!r}")
+        if self.jacobian not in ("fresh", "reuse"):
+            raise ValueError(f"jacobian must be 'fresh' or 'reuse', got {self.jacobian!r}")
+        for name in ("rtol", "newton_tol", "mass_tol", "wet_fraction"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if self.atol is not None and not (math.isfinite(self.atol) and self.atol > 0):
+            raise ValueError(f"atol must be a positive finite number of Pa, got {self.atol!r}")
+        if not self.dt_max > 0:
+            raise ValueError(f"dt_max must be > 0, got {self.dt_max!r}")
+        if self.first_step is not None and not self.first_step > 0:
+            raise ValueError(f"first_step must be > 0, got {self.first_step!r}")
+        if self.fixed_step is not None and not (math.isfinite(self.fixed_step)
+                                                and self.fixed_step > 0):
+            raise ValueError(f"fixed_step must be a positive time, got {self.fixed_step!r}")
+        return self
+
+
+class Stepper:
+    """Drives :func:`peelnet.stepper.advance` on one :class:`System`.
+
+    Parameters
+    ----------
+    system : System
+    options : Options
+    p_scale : float
+        Pressure scale (Pa) for default tolerances, wet threshold and flushing.
+    t_end : float
+        Planned end time (s): sets the first step when none is given.
+    """
+
+    def __init__(self, system: System, options: Options, p_scale: float, t_end: float):
+        self.system = system
+        self.options = options.check()
+        self.p_scale = p_scale
+        sysm = system
+        self.plan = make_plan(sysm.indptr, sysm.indices, sysm.n_cells, sysm.n_p,
+                              sysm.cell_offset)
+        self.lin = make_lin_work(self.plan)
+        offs, times, left, right, is_fun = schedule_tables(sysm)
+        self._funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
+                      if isinstance(sysm.schedules[nm], Function)]
+        self.work = S.make_work(sysm, sysm.n_bnd)
+        bps = breakpoints(sysm, -math.inf, math.inf)
+        jump = np.array([any(self._jumps(s, b) for s in sysm.schedules.values())
+                         for b in bps], dtype=np.bool_)
+        self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
+                             n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
+        n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
+        self.hist = S.Hist(Y=np.zeros((3, n_p)), Tn=np.zeros(3), Vh=np.zeros((2, nc)),
+                           Bh=np.zeros((2, nb)))
+        n_ch = len(sysm.channels)
+        co = sysm.cell_offset
+        self.mon = S.Mon(
+            ch_off=co.copy(), z_end=np.array([sysm.network.edge(c)["length"]
+                                              for c in sysm.channels], dtype=float),
+            w_first=np.array([sysm.w[co[c]] for c in range(n_ch)], dtype=float),
+            w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
+            cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
+            f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
+            done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(max(16, 4 * n_ch)),
+            ev_kind=np.zeros(max(16, 4 * n_ch), np.int64),
+            ev_elem=np.zeros(max(16, 4 * n_ch), np.int64))
+        o = self.options
+        rtol = float(o.rtol)
+        atol = float(o.atol) if o.atol is not None else rtol * p_scale
+        first = o.first_step if o.first_step is not None else \
+            (1e-6 * t_end if math.isfinite(t_end) and t_end > 0 else 1e-9)
+        fo = np.zeros(S.N_FO)
+        fo[S.RTOL], fo[S.ATOL] = rtol, atol
+        fo[S.DT_MAX], fo[S.DT_MIN] = o.dt_max, o.dt_min
+        fo[S.SAFETY], fo[S.FAC_MAX], fo[S.FAC_MIN] = 0.9, 5.0, 0.2
+        fo[S.KAPPA], fo[S.MASS_TOL] = o.newton_tol, o.mass_tol
+        fo[S.FLUSH] = o.flush * p_scale
+        fo[S.H_RESTART] = first
+        fo[S.P_WET] = o.wet_fraction * p_scale
+        if o.fixed_step is not None:
+            fo[S.FIXED] = o.fixed_step
+            first = o.fixed_step
+            fo[S.H_RESTART] = o.fixed_step
+        io = np.zeros(S.N_IO, np.int64)
+        io[S.METHOD] = S.METHODS[o.method]
+        io[S.MAXIT] = o.max_newton
+        io[S.REUSE] = 1 if o.jacobian == "reuse" else 0
+        io[S.MAX_STEPS] = o.steps_per_call
+        io[S.N_CH_MON] = n_ch
+        self.fo, self.io = fo, io
+        self.st = np.zeros(S.N_ST)
+        self.ist = np.zeros(S.N_IST, np.int64)
+        self.st[S.ATOL_EFF] = atol
+        self.st[S.H] = first
+        self.st[S.FUN_T] = math.nan
+        self.compile_time = 0.0
+        self.events_raw: list = []
+
+    @staticmethod
+    def _jumps(s, b):
+        if isinstance(s, Function):
+            return False
+        k = np.flatnonzero(np.asarray(s.times) == b)
+        return bool(k.size and s.left[k[0]] != s.right[k[0]])
+
+    # -- state --------------------------------------------------------------------------
+    def init(self, y0: np.ndarray, t0: float = 0.0) -> None:
+        """Start from pressures ``y0`` (length ``n_p``) at time ``t0``."""
+        sysm = self.system
+        y0 = np.asarray(y0, dtype=float)
+        if y0.shape != (sysm.n_p,):
+            raise ValueError(f"initial state must have {sysm.n_p} values, got {y0.shape}")
+        if not np.all(np.isfinite(y0)):
+            raise ValueError("initial state has non-finite values")
+        H = self.hist
+        H.Y[:] = y0
+        H.Tn[:] = t0
+        self.st[S.T] = t0
+        self.ist[S.NHIST] = 1
+        P = self.pressures_ext(y0, t0)
+        V = np.zeros(sysm.n_cells)
+        cell_areas(sysm.kern, P, V)
+        H.Vh[:] = V * sysm.w
+        H.Bh[:] = 0.0
+        # front monitors: channels wet everywhere (pre-wet) have no front to follow
+        pwet = self.fo[S.P_WET]
+        M = self.mon
+        for c in range(len(sysm.channels)):
+            o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
+            wet = y0[o:e] > pwet
+            if wet.any():
+                M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
+        self._compile()
+
+    def pressures_ext(self, y, t):
+        """Extended pressure vector (unknowns, then prescribed pressures at ``t``)."""
+        sysm = self.system
+        return np.concatenate([np.asarray(y[:sysm.n_p], float), sysm.bc_pressures(t)])
+
+    @property
+    def t(self) -> float:
+        return float(self.st[S.T])
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.hist.Y[0]
+
+    @property
+    def boundary_volumes(self) -> np.ndarray:
+        return self.hist.Bh[0]
+
+    def _compile(self):
+        if S.advance.signatures:
+            return
+        t0 = _time.perf_counter()
+        self._call(self.t)
+        self.compile_time = _time.perf_counter() - t0
+
+    def _call(self, t_stop):
+        return S.advance(self.system.kern, self.plan, self.lin, self.sched, self.work,
+                         self.hist, self.mon, self.fo, self.io, self.st, self.ist, float(t_stop))
+
+    def advance_to(self, t_stop: float, on_budget=None) -> int:
+        """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
+
+        ``on_budget(stepper)`` is called every ``steps_per_call`` steps (progress bars,
+        wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
+        """
+        while True:
+            status = self._call(t_stop)
+            if status == S.NEED_BC:
+                tr = float(self.st[S.T_REQ])
+                for b, fun in self._funs:
+                    self.work.funvals[b] = fun.evaluate(tr)
+                self.st[S.FUN_T] = tr
+                continue
+            if status == S.EVENTS_FULL:
+                self._drain_events()
+                continue
+            self._drain_events()
+            if status == S.BUDGET:
+                if on_budget is not None and on_budget(self) is False:
+                    return status
+                continue
+            return status
+
+    def _drain_events(self):
+        n = int(self.ist[S.NEV])
+        M = self.mon
+        for k in range(n):
+            self.events_raw.append((float(M.ev_t[k]), int(M.ev_kind[k]), int(M.ev_elem[k])))
+        self.ist[S.NEV] = 0
+
+    def stats(self) -> dict:
+        i = self.ist
+        return {"steps": int(i[S.STEPS]), "rejected": int(i[S.REJECTED]),
+                "newton_iterations": int(i[S.NEWTON]), "jacobians": int(i[S.NJAC]),
+                "factorisations": int(i[S.NFAC]), "residuals": int(i[S.NRES]),
+                "newton_failures": int(i[S.NFAIL]), "compile_time": self.compile_time,
+                "cells": self.system.n_cells, "unknowns": self.system.n_p,
+                "method": self.options.method, "jacobian": self.options.jacobian,
+                "rtol": float(self.fo[S.RTOL]), "atol": float(self.fo[S.ATOL])}
+
+    def events(self) -> EventTable:
+        sysm = self.system
+        rows = []
+        for t, kind, c in self.events_raw:
+            ch = sysm.channels[c]
+            u, v = sysm.network.ends(ch)
+            rows.append((t, "front_reached", v if kind == 0 else u, ch))
+        return EventTable(rows)
+
+    # -- diagnostics ------------------------------------------------------------------
+    def describe_unknown(self, i: int) -> str:
+        """Human-readable location of pressure unknown ``i``."""
+        sysm = self.system
+        if i < sysm.n_cells:
+            c = int(np.searchsorted(sysm.cell_offset, i, side="right") - 1)
+            return f"channel {sysm.channels[c]!r} at z = {sysm.z[i]:.4g} m"
+        return f"node {sysm.free_nodes[i - sysm.n_cells]!r}"
+
+
+def initial_state(system: System, initial, t0: float = 0.0) -> np.ndarray:
+    """Pressure unknowns for ``initial`` = "dry", "steady" or an array."""
+    if isinstance(initial, str):
+        if initial == "dry":
+            return np.zeros(system.n_p)
+        if initial == "steady":
+            from .steady_state import steady
+
+            sol = steady(system.network, t0)
+            y = np.zeros(system.n_p)
+            for c, ch in enumerate(system.channels):
+                sl = system.cells_of(ch)
+                y[sl] = sol.profile(ch, system.z[sl])
+            for j, n in enumerate(system.free_nodes):
+                y[system.n_cells + j] = sol.pressure(n)
+            return y
+        raise ValueError(f"initial must be 'dry', 'steady' or an array, got {initial!r}")
+    y = np.asarray(initial, dtype=float)
+    if y.shape != (system.n_p,):
+        raise ValueError(f"initial array must have {system.n_p} values (cells then free "
+                         f"nodes), got shape {y.shape}")
+    return y
+
+
+def result_meta(system: System, stored: list, p_wet: float) -> dict:
+    net = system.network
+    channels = {}
+    off = 0
+    for c, ch in enumerate(system.channels):
+        d = net.edge(ch)
+        u, v = net.ends(ch)
+        n = int(system.cell_offset[c + 1] - system.cell_offset[c])
+        keep = ch in stored
+        channels[ch] = dict(offset=int(system.cell_offset[c]), n=n, length=d["length"],
+                            radius=d["radius"], u=u, v=v, stored=keep,
+                            store_offset=off if keep else -1)
+        off += n if keep else 0
+    nodes = {n: dict(index=k, kind=net.node(n)["kind"], pos=net.node(n).get("pos"))
+             for k, n in enumerate(net.nodes)}
+    edges = {e: dict(index=k, kind=net.edge(e)["kind"], u=net.ends(e)[0], v=net.ends(e)[1])
+             for k, e in enumerate(net.edges)}
+    return dict(channels=channels, nodes=nodes, edges=edges, boundaries=system.boundaries,
+                z=system.z, w=system.w, p_wet=p_wet, n_stored_cells=off,
+                viscosity=net.viscosity)
+
+
+class _Snapshot:
+    """Computes the saved quantities of one state (fields, node pressures, flows)."""
+
+    def __init__(self, system: System, stored: list):
+        self.s = system
+        net = system.network
+        self.slots = np.array([system.node_slot[n] for n in net.nodes], dtype=np.int64)
+        first, last = [], []
+        for e in net.edges:
+            f0, f1 = system.edge_faces[e]
+            u, v = net.ends(e)
+            kind = net.edge(e)["kind"]
+            first.append(-1 if (kind == "channel" and u in system.sealed) else f0)
+            last.append(-1 if (kind == "channel" and v in system.sealed) else f1)
+        self.first = np.array(first, dtype=np.int64)
+        self.last = np.array(last, dtype=np.int64)
+        self.store_idx = np.concatenate(
+            [np.arange(system.cell_offset[c], system.cell_offset[c + 1])
+             for c, ch in enumerate(system.channels) if ch in stored] or [np.zeros(0, int)])
+        self.fq = np.zeros(system.n_faces)
+        self.A = np.zeros(system.n_cells)
+
+    def __call__(self, P):
+        s = self.s
+        cell_areas(s.kern, P, self.A)
+        face_fluxes(s.kern, P, self.fq)
+        q = np.zeros((self.first.size, 2))
+        m0, m1 = self.first >= 0, self.last >= 0
+        q[m0, 0] = self.fq[self.first[m0]]
+        q[m1, 1] = self.fq[self.last[m1]]
+        vol = float(np.dot(self.A, s.w))
+        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, vol)
+
+
+def _default_save_times(t0, t_end, n=101):
+    return np.linspace(t0, t_end, n)
+
+
+def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initial="dry",
+             save_at=None, fields=True, out=None, progress=False, wall_time=None,
+             max_steps=None, options: Options | None = None, scene_text=None,
+             **option_overrides) -> Result:
+    """Simulate the network from ``t = 0`` to ``t_end``.
+
+    Parameters
+    ----------
+    net : Network
+    t_end : float or quantity
+        End time (s).
+    cells : int or dict
+        Cells per channel (see :func:`peelnet.discretise.discretise`).
+    rtol, atol : float
+        Local error tolerances (``atol`` in Pa; default ``rtol`` times the largest
+        prescribed pressure).
+    method : {"bdf2", "euler"}
+    initial : {"dry", "steady"} or array
+        Zero pressure everywhere, the steady state of the ``t = 0`` boundary values, or
+        explicit pressure unknowns.
+    save_at : array, optional
+        Times to save; default 101 equally spaced times. 0 and ``t_end`` always saved.
+        The stepper lands on each one (no interpolation), so saved states are solver
+        states and mass balance holds at every saved time.
+    fields : bool or list of str
+        Store cell fields of all channels, none, or the listed ones.
+    out : path, optional
+        HDF5 file written as the run goes (readable after an interrupt or failure).
+    progress : bool
+        Show a tqdm progress bar.
+    wall_time, max_steps : float, int, optional
+        Stop cleanly (status ``"stopped"``) after this much wall time (s) or steps.
+    options : Options, optional
+        Further step-control options; keyword arguments override its fields.
+
+    Returns
+    -------
+    Result
+
+    Raises
+    ------
+    SolverError
+        The step size collapsed or the solution became non-finite; ``err.result`` holds
+        everything saved before.
+    """
+    from .units import to_si
+
+    t_end = to_si(t_end, "time", "t_end")
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be a positive finite time, got {t_end!r}")
+    base = options or Options()
+    kw = dict(base.__dict__)
+    kw.update(method=method, rtol=rtol, atol=atol)
+    kw.update(option_overrides)
+    if options is not None:   # explicit Options win over the front-door defaults
+        for k in ("method", "rtol", "atol"):
+            if k not in option_overrides and getattr(options, k) != getattr(Options(), k):
+                kw[k] = getattr(options, k)
+    opts = Options(**kw).check()
+
+    system = discretise(net, cells)
+    y0 = initial_state(system, initial)
+    p_scale = max(net.pressure_scale(), float(np.max(np.abs(y0), initial=0.0)))
+    if system.flows:
+        try:
+            from .steady_state import steady
+
+            sol = steady(net, 0.0)
+            p_scale = max(p_scale, max(abs(v) for v in sol.pressures.values()))
+        except Exception:  # no steady state (e.g. a dead end fed by a pump): keep scale
+            pass
+    if p_scale <= 0:
+        p_scale = 1.0
+
+    if save_at is None:
+        save = _default_save_times(0.0, t_end)
+    else:
+        save = np.asarray([to_si(x, "time", "save_at") for x in np.atleast_1d(save_at)],
+                          dtype=float)
+        if np.any(~np.isfinite(save)):
+            raise ValueError("save_at: times must be finite")
+        save = np.unique(np.concatenate([[0.0, t_end], save[(save > 0) & (save < t_end)]]))
+    if fields is True:
+        stored = list(system.channels)
+    elif fields is False or fields is None:
+        stored = []
+    else:
+        stored = list(fields)
+        for ch in stored:
+            system.channel_index(ch)
+
+    stp = Stepper(system, opts, p_scale, t_end)
+    t_wall0 = _time.perf_counter()
+    stp.init(y0, 0.0)
+    meta = result_meta(system, stored, float(stp.fo[S.P_WET]))
+    snap = _Snapshot(system, stored)
+    rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
+
+    def record(t):
+        P = stp.pressures_ext(stp.y, t)
+        p, a, nodep, q, vol = snap(P)
+        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol)
+
+    record(0.0)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=t_end, unit="s", unit_scale=True, desc="simulated time",
+                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}, "
+                              "{postfix}]")
+    state = {"stopped": False, "last_t": 0.0, "t_wall_last": _time.perf_counter(),
+             "steps_last": 0}
+
+    def on_budget(s):
+        if bar is not None:
+            now = _time.perf_counter()
+            steps = int(s.ist[S.STEPS])
+            rate = (steps - state["steps_last"]) / max(now - state["t_wall_last"], 1e-9)
+            bar.update(s.t - state["last_t"])
+            bar.set_postfix_str(f"{rate:.0f} steps/s")
+            state.update(last_t=s.t, t_wall_last=now, steps_last=steps)
+        if wall_time is not None and _time.perf_counter() - t_wall0 > wall_time:
+            state["stopped"] = True
+            return False
+        if max_steps is not None and s.ist[S.STEPS] >= max_steps:
+            state["stopped"] = True
+            return False
+        return None
+
+    if max_steps is not None:
+        stp.io[S.MAX_STEPS] = max(1, min(int(stp.io[S.MAX_STEPS]), int(max_steps)))
+    status_text = "complete"
+    try:
+        for ts in save[1:]:
+            status = stp.advance_to(ts, on_budget)
+            if status == S.BUDGET:
+                status_text = "stopped"
+                break
+            if status != S.DONE:
+                raise _Failure(status)
+            record(ts)
+            if bar is not None:
+                bar.update(ts - state["last_t"])
+                state["last_t"] = ts
+    except _Failure as fail:
+        status_text = "failed"
+        res = _finish(stp, rec, "failed", t_wall0)
+        if bar is not None:
+            bar.close()
+        raise _solver_error(stp, fail.status, res) from None
+    except KeyboardInterrupt as exc:
+        res = _finish(stp, rec, "interrupted", t_wall0)
+        if bar is not None:
+            bar.close()
+        exc.result = res
+        raise
+    except Exception:
+        rec.close("failed")
+        if bar is not None:
+            bar.close()
+        raise
+    if bar is not None:
+        bar.close()
+    return _finish(stp, rec, status_text, t_wall0)
+
+
+class _Failure(Exception):
+    def __init__(self, status):
+        self.status = status
+
+
+def _finish(stp: Stepper, rec: Recorder, status: str, t_wall0: float) -> Result:
+    stats = stp.stats()
+    stats["wall_time"] = _time.perf_counter() - t_wall0
+    stats["run_time"] = stats["wall_time"] - stats["compile_time"]
+    stats["t_reached"] = stp.t
+    res = rec.result(status, stp.events(), stats)
+    stats["mass_balance_error"] = res.mass_balance_error() if res.t.size else math.nan
+    return rec.finish(status, stp.events(), stats)
+
+
+def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
+    wk = stp.work
+    scale = np.where(wk.scale > 0, wk.scale, 1.0)
+    worst_i = int(np.argmax(np.abs(wk.err / scale))) if np.any(wk.err) else \
+        int(np.argmax(np.abs(wk.R)))
+    where = stp.describe_unknown(worst_i)
+    h = float(stp.st[S.H])
+    msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}; "
+           f"last step size {h:.3g} s, worst unknown {where}, last Newton increment "
+           f"{stp.st[S.LAST_DX]:.3g} (error-norm units). The result up to t = "
+           f"{res.t[-1] if res.t.size else 0:.6g} s is attached as .result. Try a smaller "
+           f"first_step, a looser rtol, or method='euler'.")
+    return SolverError(msg, result=res, time=stp.t, step=h, worst=where,
+                       residual=float(np.max(np.abs(wk.R))) if wk.R.size else None)

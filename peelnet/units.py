@@ -1,0 +1,118 @@
+"""SI conversion of user input: floats, pint quantities and strings such as ``"20 mm"``.
+
+peelnet computes in SI throughout. Bare numbers are taken as SI; pint quantities (and
+strings, parsed with pint) are converted and their dimension is checked. pint is only
+imported when a quantity or a string is actually met, so plain-float users do not pay
+its import time.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Callable
+
+__all__ = ["ureg", "to_si", "check_number", "UNITS"]
+
+#: SI unit of each physical quantity peelnet takes as input.
+UNITS = {
+    "length": "m",
+    "pressure": "Pa",
+    "time": "s",
+    "viscosity": "Pa*s",
+    "compliance": "m**2/Pa",
+    "flow": "m**3/s",
+    "modulus": "Pa",
+    "density": "kg/m**3",
+    "dimensionless": "",
+    "slope_per_pressure": "1/Pa",
+    "force_per_length": "N/m",
+}
+
+_UREG = None
+
+
+def ureg():
+    """The shared pint ``UnitRegistry`` (created on first use)."""
+    global _UREG
+    if _UREG is None:
+        import pint
+
+        _UREG = pint.UnitRegistry()
+        # Engineering spellings that scene files use.
+        _UREG.define("bar_gauge = bar")
+    return _UREG
+
+
+def _is_quantity(value) -> bool:
+    return hasattr(value, "magnitude") and hasattr(value, "units") and hasattr(value, "to")
+
+
+def to_si(value, quantity: str, what: str, error: Callable[[str], Exception] = ValueError) -> float:
+    """Convert ``value`` to a float in the SI unit of ``quantity``.
+
+    Parameters
+    ----------
+    value : float, int, str or pint.Quantity
+        Bare numbers are SI. Strings are parsed with pint (``"20 mm"``).
+    quantity : str
+        A key of :data:`UNITS` (``"length"``, ``"pressure"``, ...).
+    what : str
+        Name of the input, used in error messages (``"channel 'c1'.length"``).
+    error : callable
+        Exception factory taking the message (``NetworkError`` in the builder).
+
+    Raises
+    ------
+    error
+        Wrong type, wrong dimension or an unparsable string.
+    """
+    unit = UNITS[quantity]
+    if isinstance(value, bool):
+        raise error(f"{what}: expected a number or a quantity in {unit or 'dimensionless'}, "
+                    f"got {value!r}")
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, str):
+        import pint
+
+        try:
+            value = ureg().Quantity(value)
+        except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError,
+                ValueError, AttributeError, TypeError, SyntaxError) as exc:
+            raise error(f"{what}: cannot read {value!r} as a quantity ({exc})") from None
+    if _is_quantity(value):
+        import pint
+
+        try:
+            if not unit:
+                return float(value.to("dimensionless").magnitude)
+            return float(value.to(unit).magnitude)
+        except pint.errors.DimensionalityError:
+            raise error(f"{what}: expected a {quantity} (in {unit or 'dimensionless'}), "
+                        f"got {value:~P} which is {value.dimensionality}") from None
+        except (TypeError, ValueError) as exc:
+            raise error(f"{what}: cannot use {value!r}: {exc}") from None
+    if hasattr(value, "__float__") and not hasattr(value, "__len__"):
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            pass
+    raise error(f"{what}: expected a number or a quantity in {unit or 'dimensionless'}, "
+                f"got {type(value).__name__} {value!r}")
+
+
+def check_number(x: float, what: str, error: Callable[[str], Exception] = ValueError, *,
+                 positive: bool = False, nonnegative: bool = False, unit: str = "",
+                 maximum: float | None = None) -> float:
+    """Check that ``x`` is finite (and positive / non-negative / bounded when asked)."""
+    shown = f"{x:g} {unit}".rstrip()
+    if not math.isfinite(x):
+        raise error(f"{what}: must be finite, got {shown}")
+    if positive and not x > 0:
+        raise error(f"{what}: must be > 0, got {shown}")
+    if nonnegative and not x >= 0:
+        raise error(f"{what}: must be >= 0, got {shown}")
+    if maximum is not None and x > maximum:
+        raise error(f"{what}: must be <= {maximum:g} {unit}".rstrip() + f", got {shown}")
+    return x

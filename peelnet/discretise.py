@@ -42,6 +42,9 @@ Kern = namedtuple("Kern", [
     "src_row",
     # Jacobian positions in the CSR data array
     "cell_pos", "face_pos",  # (n_cells, 2): diag, ctrl ; (n_faces, 6): LL LR RL RR Lc Rc
+    # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), and
+    # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
+    "node_law", "node_face_off", "node_face",
 ])
 
 
@@ -330,6 +333,31 @@ def discretise(net, cells=64) -> System:
         br, bc = beam_entries
         extra["beam_pos"] = np.searchsorted(ukey, br * n + bc).astype(np.int64)
 
+    # A free node joined only by peeling channels takes its Newton update in the potential
+    # of its first channel (see stepper._newton); a node on a manifold, a plain update.
+    node_law = np.full(len(free_nodes), -1, dtype=np.int64)
+    has_linear = np.zeros(len(free_nodes), dtype=bool)
+    for f in range(n_faces):
+        for slot in (fL[f], fR[f]):
+            j = slot - n_cells
+            if 0 <= j < len(free_nodes):
+                if flaw[f] < 0:
+                    has_linear[j] = True
+                elif node_law[j] < 0:
+                    node_law[j] = flaw[f]
+    node_law[has_linear] = -1
+    nf_lists = [[] for _ in free_nodes]
+    for f in range(n_faces):
+        if flaw[f] < 0:
+            continue
+        for slot in (fL[f], fR[f]):
+            j = slot - n_cells
+            if 0 <= j < len(free_nodes):
+                nf_lists[j].append(f)
+    node_face_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
+    node_face_off[1:] = np.cumsum([len(x) for x in nf_lists])
+    node_face = np.array([f for x in nf_lists for f in x], dtype=np.int64)
+
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
         law_U0=lawc[:, 0].copy(), law_alpha=lawc[:, 1].copy(), law_Uc=lawc[:, 2].copy(),
@@ -340,7 +368,8 @@ def discretise(net, cells=64) -> System:
         face_law=np.array(flaw, dtype=np.int64), face_cond=np.array(fcond, dtype=float),
         face_beta=face_beta, face_ctrl=face_ctrl, face_cL=fcL_a, face_cR=fcR_a,
         face_bL=face_bL, face_bR=face_bR, src_row=src_row,
-        cell_pos=cell_pos, face_pos=face_pos,
+        cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
+        node_face_off=node_face_off, node_face=node_face,
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,

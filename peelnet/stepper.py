@@ -33,6 +33,7 @@ from collections import namedtuple
 import numpy as np
 
 from ._jit import jit
+from .gap import law_eval
 from .kernels import assemble, schedule_value
 from .linalg import factor, solve
 
@@ -130,6 +131,75 @@ def _residual(K, Wk, hb, n_p):
 
 
 @jit
+def _inverse_J(target, U0, alpha, Uc, Jc, Ic, thin, guess):
+    """Pressure whose Kirchhoff integral J equals ``target`` (bracketing Newton)."""
+    lo = -1.0
+    for _ in range(400):
+        if law_eval(lo, 0.0, U0, alpha, 0.0, Uc, Jc, Ic, thin)[4] < target:
+            break
+        lo *= 4.0
+    hi = max(guess, 1.0)
+    for _ in range(400):
+        if law_eval(hi, 0.0, U0, alpha, 0.0, Uc, Jc, Ic, thin)[4] > target:
+            break
+        hi *= 4.0
+    p = guess if lo < guess < hi else 0.5 * (lo + hi)
+    for _ in range(200):
+        r = law_eval(p, 0.0, U0, alpha, 0.0, Uc, Jc, Ic, thin)
+        f = r[4] - target
+        if f == 0.0:
+            return p
+        if f < 0.0:
+            lo = p
+        else:
+            hi = p
+        d = r[3] * alpha
+        pn = p - f / d if d > 0.0 else 0.5 * (lo + hi)
+        if not (lo < pn < hi):
+            pn = 0.5 * (lo + hi)
+        if abs(pn - p) <= 4e-16 * abs(pn) or hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+            return pn
+        p = pn
+    return p
+
+
+@jit
+def _kirchhoff_update(K, y, dx):
+    """Newton update of free nodes joined only by channels, taken in potential space.
+
+    The linear step ``dp`` becomes ``p_new = Phi^-1(Phi(p) + K(p) dp)`` in the law of
+    the node's most conductive channel at ``p`` (same first order, so quadratic
+    convergence is kept): a node fed into dry channels, where ``K(p) ~ 0`` and the
+    plain update overshoots by orders of magnitude, lands near the right potential at
+    once. ``dx`` is overwritten with the actual increment.
+    """
+    nc = K.n_cells
+    for j in range(K.node_law.size):
+        if K.node_law[j] < 0:
+            continue
+        i = nc + j
+        p = y[i]
+        best = -1.0
+        l = -1
+        for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
+            f = K.node_face[k]
+            lf = K.face_law[f]
+            r = law_eval(p, 0.0, K.law_U0[lf], K.law_alpha[lf], 0.0, K.law_Uc[lf],
+                         K.law_Jc[lf], K.law_Ic[lf], K.law_thin[lf])
+            g = K.law_k[lf] * r[3] / K.face_d[f]
+            if g > best:
+                best = g
+                l = lf
+        r = law_eval(p, 0.0, K.law_U0[l], K.law_alpha[l], 0.0, K.law_Uc[l], K.law_Jc[l],
+                     K.law_Ic[l], K.law_thin[l])
+        target = r[4] + r[3] * K.law_alpha[l] * dx[i]
+        if target > 0.0:
+            pn = _inverse_J(target, K.law_U0[l], K.law_alpha[l], K.law_Uc[l], K.law_Jc[l],
+                            K.law_Ic[l], K.law_thin[l], p + dx[i])
+            dx[i] = pn - p
+
+
+@jit
 def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
     """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success."""
     maxit = io[MAXIT]
@@ -141,28 +211,48 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
     inc_ok = False
     fresh = False
     y = Wk.y
+    polish = False
     for it in range(maxit + 1):
         for i in range(n_p):
             Wk.P[i] = y[i]
         need_jac = False
         if not inc_ok:
             need_jac = (not reuse) or ist[JAC_VALID] == 0
+        if polish:
+            need_jac = True
         assemble(K, Wk.P, Wk.q, need_jac, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG,
                  Wk.cJ)
         ist[NRES] += 1
         _residual(K, Wk, hb, n_p)
         if inc_ok:
             # increments have converged; accept once the global mass defect is negligible
+            # the defect of the books: cells and junctions (a flow inlet is booked with
+            # the flow that actually left it, so its own row does not count)
             sres = 0.0
             svol = 0.0
             for i in range(n_p):
                 sres += Wk.R[i]
+            for k in range(K.src_row.size):
+                sres -= Wk.R[K.src_row[k]]
             for i in range(K.n_cells):
                 svol += abs(Wk.V[i])
             for b in range(Wk.bflux.size):
                 svol += hb * abs(Wk.bflux[b])
-            if abs(sres) <= fo[MASS_TOL] * svol or it == maxit:
+            if abs(sres) <= fo[MASS_TOL] * svol:
                 return 0
+            # a (simplified-Newton) state whose mass defect is not yet negligible: one
+            # step with a fresh Jacobian converges it quadratically
+            polish = True
+            if it == maxit:
+                ist[FAIL_WHERE] = 4
+                return 1
+            for i in range(n_p):
+                Wk.P[i] = y[i]
+            assemble(K, Wk.P, Wk.q, True, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG,
+                     Wk.cJ)
+            ist[NRES] += 1
+            _residual(K, Wk, hb, n_p)
+            need_jac = True
         if it == maxit:
             return 1
         if need_jac:
@@ -182,6 +272,7 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             Wk.R[i] = -Wk.R[i]
         solve(LP, LW, Wk.Jd, Wk.R, Wk.dx)
         ist[NEWTON] += 1
+        _kirchhoff_update(K, y, Wk.dx)
         for i in range(n_p):
             yi = y[i] + Wk.dx[i]
             if abs(yi) < flush:
@@ -268,8 +359,11 @@ def _scan(P, first, step, n, k, pwet, rel):
 def _monitor(Mo, P, fo, io, t0, t1, ist):
     """Front-arrival events: the front from one end of a channel reaches the other end.
 
-    The arrival time is interpolated inside the step with ``front^2`` linear in time
-    (fronts move like sqrt(t)).
+    The filling side is the end whose cell has the higher pressure; its front is
+    followed (``_scan``) and, when no dry cell is left, the arrival is reported if the
+    far-end cell is the lowest (one front crossed the channel; two fronts meeting leave
+    their minimum inside). The time is interpolated inside the step with ``front^2``
+    linear in time (fronts move like sqrt(t)).
     """
     pwet = fo[P_WET]
     rel = FRONT_REL
@@ -278,42 +372,45 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
         e = Mo.ch_off[c + 1]
         n = e - o
         L = Mo.z_end[c]
-        for side in range(2):
-            done = Mo.done_s if side == 0 else Mo.done_e
-            if done[c] != 0:
-                continue
-            if side == 0:
-                k = _scan(P, o, 1, n, Mo.k_s[c], pwet, rel)
-                Mo.k_s[c] = k
-                f = _front_of(P, o, e, Mo.cell_z, Mo.w_last[c], k, True)
-                prev = Mo.f_s[c]
-                other = Mo.f_e[c]
-            else:
-                k = _scan(P, e - 1, -1, n, Mo.k_e[c], pwet, rel)
-                Mo.k_e[c] = k
-                f = L - _front_of(P, o, e, Mo.cell_z, Mo.w_first[c], k, False)
-                prev = Mo.f_e[c]
-                other = Mo.f_s[c]
-            if k == 0:
-                f = 0.0
-            if k == n or f >= L:
-                f = max(f, L)
-                if other <= 0.0:  # a single front crossed the channel
-                    tt = t1
-                    if f > prev:
-                        tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
-                        tt = min(max(tt, t0), t1)
-                    m = ist[NEV]
-                    if m < Mo.ev_t.size:
-                        Mo.ev_t[m] = tt
-                        Mo.ev_kind[m] = side
-                        Mo.ev_elem[m] = c
-                        ist[NEV] = m + 1
-                done[c] = 1
-            if side == 0:
-                Mo.f_s[c] = max(f, 0.0)
-            else:
-                Mo.f_e[c] = max(f, 0.0)
+        side = 0 if P[o] >= P[e - 1] else 1
+        done = Mo.done_s if side == 0 else Mo.done_e
+        if done[c] != 0:
+            continue
+        # once the last cell counts as wet it may still be the partly filled front cell:
+        # extrapolate through the two cells before it
+        if side == 0:
+            k = _scan(P, o, 1, n, Mo.k_s[c], pwet, rel)
+            Mo.k_s[c] = k
+            f = _front_of(P, o, e, Mo.cell_z, Mo.w_last[c], min(k, n - 1), True)
+            prev = Mo.f_s[c]
+            far_low = n < 2 or P[e - 1] <= P[e - 2]
+        else:
+            k = _scan(P, e - 1, -1, n, Mo.k_e[c], pwet, rel)
+            Mo.k_e[c] = k
+            f = L - _front_of(P, o, e, Mo.cell_z, Mo.w_first[c], min(k, n - 1), False)
+            prev = Mo.f_e[c]
+            far_low = n < 2 or P[o] <= P[o + 1]
+        if k == 0:
+            f = 0.0
+        if f >= L or (k == n and n < 3):
+            f = max(f, L)
+            if far_low:
+                tt = t1
+                if f > prev:
+                    tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
+                    tt = min(max(tt, t0), t1)
+                m = ist[NEV]
+                if m < Mo.ev_t.size:
+                    Mo.ev_t[m] = tt
+                    Mo.ev_kind[m] = side
+                    Mo.ev_elem[m] = c
+                    ist[NEV] = m + 1
+            Mo.done_s[c] = 1
+            Mo.done_e[c] = 1
+        if side == 0:
+            Mo.f_s[c] = max(f, 0.0)
+        else:
+            Mo.f_e[c] = max(f, 0.0)
 
 
 # ---------------------------------------------------------------------------------------
@@ -344,8 +441,9 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
                     jb = j
                 break
         h = min(st[H], fo[DT_MAX])
-        if h < fo[DT_MIN]:
+        if h < fo[DT_MIN] or h <= 16.0 * 2.2e-16 * max(abs(t), abs(t_stop)) or not h > 0.0:
             return FAIL_STEP
+        ist[CALL_STEPS] += 1
         if t + 1.05 * h >= target:
             st[H_KEEP] = h
             h = target - t
@@ -376,7 +474,9 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
             c2 = w * w / (1.0 + 2.0 * w)
             hb = h * (1.0 + w) / (1.0 + 2.0 * w)
             for i in range(nc):
-                Wk.Vhist[i] = c1 * Vh[0, i] - c2 * Vh[1, i]
+                # c1 V_n - c2 V_{n-1} with c1 = 1 + c2, written so that a state at rest
+                # has an exactly zero residual
+                Wk.Vhist[i] = Vh[0, i] + c2 * (Vh[0, i] - Vh[1, i])
         else:
             c1 = 1.0
             c2 = 0.0
@@ -463,7 +563,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
             Vh[1, i] = Vh[0, i]
             Vh[0, i] = Wk.V[i]
         for b in range(Bh.shape[1]):
-            bn = c1 * Bh[0, b] - c2 * Bh[1, b] + hb * Wk.bflux[b]
+            bn = Bh[0, b] + c2 * (Bh[0, b] - Bh[1, b]) + hb * Wk.bflux[b]
             Bh[1, b] = Bh[0, b]
             Bh[0, b] = bn
         pm = st[PMAX]
@@ -473,7 +573,6 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
         st[PMAX] = pm
         st[T] = t_new
         ist[STEPS] += 1
-        ist[CALL_STEPS] += 1
         ist[ORDER] = q
         fac = fo[FAC_MAX] if en == 0.0 else min(fo[FAC_MAX], fo[SAFETY] * en ** (-1.0 / (q + 1)))
         hn = h * fac

@@ -19,7 +19,7 @@ import numpy as np
 from . import stepper as S
 from .discretise import System, breakpoints, discretise, schedule_tables
 from .errors import NetworkError, SolverError
-from .kernels import cell_areas, face_fluxes
+from .kernels import assemble, cell_areas, face_fluxes
 from .linalg import make_plan, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import Function
@@ -195,10 +195,13 @@ class Stepper:
         H.Tn[:] = t0
         self.st[S.T] = t0
         self.ist[S.NHIST] = 1
-        P = self.pressures_ext(y0, t0)
-        V = np.zeros(sysm.n_cells)
-        cell_areas(sysm.kern, P, V)
-        H.Vh[:] = V * sysm.w
+        # stored volumes exactly as the kernel computes them (so a state at rest has a
+        # residual of exactly zero)
+        W = self.work
+        W.P[:] = self.pressures_ext(y0, t0)
+        W.q[:] = sysm.bc_flows(t0)
+        assemble(sysm.kern, W.P, W.q, False, W.F, W.dF, W.V, W.dV, W.bflux, W.cu, W.cG, W.cJ)
+        H.Vh[:] = W.V
         H.Bh[:] = 0.0
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
         pwet = self.fo[S.P_WET]

@@ -1,0 +1,247 @@
+"""Transient runs: mass balance, approach to steady state, bounds, schedules, results."""
+
+import math
+
+import numpy as np
+import pytest
+
+import peelnet as pn
+from peelnet import stepper as S
+from peelnet.discretise import discretise
+from peelnet.errors import NetworkError, PeelnetError, SolverError
+from peelnet.transient import Options, Stepper
+
+from netgen import random_network
+
+CH = dict(radius=0.25e-3, compliance=2.11e-12)
+
+
+def manifold_network():
+    """Manifolds, a pressure inlet, a flow-controlled inlet, two outlets, dry channels."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=pn.Step(0.02, 30e3, initial=10e3))
+    net.add_inlet("pump", flow=pn.Ramp(0.0, 0.05, 5e-10))
+    net.add_outlet("out")
+    net.add_outlet("out2", pressure=1e3)
+    for j in ("a", "b", "c", "d"):
+        net.add_junction(j)
+    net.add_manifold("m1", "in", "a", length=10e-3, radius=1e-3)
+    net.add_channel("c1", "a", "b", length=15e-3, **CH)
+    net.add_channel("c2", "a", "c", length=10e-3, **CH)
+    net.add_channel("c3", "pump", "c", length=12e-3, **CH)
+    net.add_manifold("m2", "b", "d", length=5e-3, radius=1e-3)
+    net.add_channel("c4", "c", "d", length=8e-3, **CH)
+    net.add_channel("c5", "d", "out", length=20e-3, **CH)
+    net.add_channel("c6", "b", "out2", length=10e-3, prewet=2e-6, **CH)
+    return net
+
+
+@pytest.mark.parametrize("method", ["bdf2", "euler"])
+def test_mass_balance_exact(method):
+    """V(t) - V(0) = sum of boundary volumes, to 1e-9 (measured ~1e-12): boundary
+    volumes are integrated with the stepper's own formula."""
+    net = manifold_network()
+    res = pn.simulate(net, 0.1, cells=16, method=method)
+    assert res.mass_balance_error() < 1e-9
+    net_in = sum(res.boundary_volume(b) for b in ("in", "pump", "out", "out2"))
+    np.testing.assert_allclose(res.volume() - res.volume()[0], net_in,
+                               atol=1e-9 * res.volume().max())
+    # the pump delivered its ramp: int_0^0.1 Q = 5e-10 * (0.025 + 0.05)
+    assert res.boundary_volume("pump")[-1] == pytest.approx(5e-10 * 0.075, rel=1e-3)
+    assert res.stats["mass_balance_error"] == res.mass_balance_error()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_long_run_converges_to_steady(seed):
+    net = random_network(seed)
+    sol = pn.steady(net)
+    res = pn.simulate(net, 30.0, cells=12, rtol=1e-6, save_at=[])
+    for n in net.nodes:
+        assert res.node_pressure(n)[-1] == pytest.approx(sol.pressure(n), rel=1e-4, abs=1e-3)
+    qs = max(abs(q) for q in sol.flows.values())
+    for e in net.edges:
+        for where in ("start", "end"):
+            assert res.flow(e, where)[-1] == pytest.approx(sol.flow(e), abs=1e-3 * qs)
+
+
+def test_initial_steady_stays_steady():
+    net = random_network(2, flow_inlet=False)
+    sol = pn.steady(net)
+    res = pn.simulate(net, 1.0, cells=10, initial="steady", save_at=[0.5])
+    for e in net.edges:
+        np.testing.assert_allclose(res.flow(e), sol.flow(e), rtol=1e-6,
+                                   atol=1e-9 * max(abs(q) for q in sol.flows.values()))
+    assert res.stats["steps"] < 60   # nothing happens, steps grow fast
+
+
+def test_discrete_maximum_principle():
+    """Dry start, non-negative boundary pressures: Euler keeps 0 <= p <= max BC (up to
+    round-off); BDF2 is not guaranteed to (its -c2 history weight) and is measured."""
+    net = random_network(4, flow_inlet=False)
+    pmax = net.pressure_scale()
+    res = pn.simulate(net, 0.5, cells=12, method="euler", save_at=np.linspace(0, 0.5, 51))
+    p = res.p_cells
+    assert p.min() >= -1e-9 * pmax
+    assert p.max() <= pmax * (1 + 1e-9)
+    res2 = pn.simulate(net, 0.5, cells=12, method="bdf2", save_at=np.linspace(0, 0.5, 51))
+    over = max(-res2.p_cells.min(), res2.p_cells.max() - pmax) / pmax
+    assert over < 1e-2        # measured: ~1e-6 here; reported in the closing note
+
+
+def test_area_never_negative_under_suction():
+    net = pn.Network()
+    net.add_inlet("in", pressure=pn.Piecewise([0.0, 0.05, 0.06], [30e3, 30e3, -20e3]))
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=10e-3, **CH)
+    res = pn.simulate(net, 0.2, cells=20)
+    assert np.all(res.area("c") > 0)
+    assert np.all(np.isfinite(res.pressure("c")))
+    assert res.mass_balance_error() < 1e-9
+
+
+def test_breakpoints_are_landed_on():
+    net = pn.Network()
+    tb = 0.0123456
+    net.add_inlet("in", pressure=pn.Step(tb, 30e3))
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=10e-3, **CH)
+    system = discretise(net, 16)
+    st = Stepper(system, Options(), 3e4, 0.1)
+    st.init(np.zeros(system.n_p))
+    st.advance_to(tb + 1e-7)
+    k = list(st.hist.Tn).index(tb)           # a step ended exactly at the breakpoint...
+    assert np.all(st.hist.Y[k] == 0.0)       # ...using the value before the jump
+    # nothing entered before the step
+    res = pn.simulate(net, 0.05, cells=16, save_at=[tb - 1e-6, tb])
+    assert res.boundary_volume("in")[1] == 0.0 and res.boundary_volume("in")[2] == 0.0
+    assert res.boundary_volume("in")[-1] > 0
+
+
+def test_callable_schedule_matches_table():
+    def ramp(t):
+        return 30e3 * min(t / 0.02, 1.0)
+
+    out = []
+    for sched in (pn.Ramp(0.0, 0.02, 30e3), pn.Function(ramp, breakpoints=[0.02])):
+        net = pn.Network()
+        net.add_inlet("in", pressure=sched)
+        net.add_junction("end")
+        net.add_channel("c", "in", "end", length=10e-3, **CH)
+        out.append(pn.simulate(net, 0.05, cells=16, rtol=1e-6))
+    np.testing.assert_allclose(out[1].pressure("c"), out[0].pressure("c"), rtol=1e-6,
+                               atol=1e-3)
+
+
+def test_callable_that_fails_mid_run_names_the_node():
+    def bad(t):
+        if t > 0.01:
+            return float("nan")
+        return 1e4
+
+    net = pn.Network()
+    net.add_inlet("in", pressure=bad)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=10e-3, **CH)
+    with pytest.raises(ValueError, match="inlet 'in'.pressure.*returned nan"):
+        pn.simulate(net, 0.05, cells=8)
+
+
+def test_jacobian_reuse_same_answer_fewer_jacobians():
+    net = manifold_network()
+    a = pn.simulate(net, 0.1, cells=16, jacobian="fresh", rtol=1e-5)
+    b = pn.simulate(net, 0.1, cells=16, jacobian="reuse", rtol=1e-5)
+    scale = np.abs(a.p_cells).max()
+    assert np.abs(a.p_cells - b.p_cells).max() < 2e-3 * scale
+    assert b.stats["jacobians"] < a.stats["jacobians"]
+    assert b.mass_balance_error() < 1e-9
+
+
+def test_results_accessors_and_hdf5_round_trip(tmp_path):
+    net = manifold_network()
+    path = tmp_path / "run.h5"
+    res = pn.simulate(net, 0.05, cells=8, out=path)
+    back = pn.load(path)
+    assert back.status == "complete"
+    np.testing.assert_array_equal(back.t, res.t)
+    for ch in net.channels():
+        np.testing.assert_array_equal(back.pressure(ch), res.pressure(ch))
+        np.testing.assert_array_equal(back.gap(ch), res.gap(ch))
+        np.testing.assert_array_equal(back.z(ch), res.z(ch))
+        np.testing.assert_array_equal(back.front(ch), res.front(ch))
+    for n in net.nodes:
+        np.testing.assert_array_equal(back.node_pressure(n), res.node_pressure(n))
+    for e in net.edges:
+        np.testing.assert_array_equal(back.flow(e), res.flow(e))
+    assert back.stats == res.stats
+    assert len(back.events) == len(res.events)
+    res.save(tmp_path / "copy.h5")
+    again = pn.load(tmp_path / "copy.h5")
+    np.testing.assert_array_equal(again.volume(), res.volume())
+    # shapes and bad lookups
+    assert res.pressure("c1").shape == (res.t.size, 8)
+    assert res.node_pressure("in")[-1] == pytest.approx(30e3)
+    with pytest.raises(NetworkError, match="manifold, not a peeling channel"):
+        res.pressure("m1")
+    with pytest.raises(NetworkError, match="not a boundary"):
+        res.boundary_volume("a")
+    with pytest.raises(ValueError, match="where must be"):
+        res.flow("c1", where="middle")
+
+
+def test_save_times_and_selected_fields():
+    net = manifold_network()
+    res = pn.simulate(net, 0.05, cells=8, save_at=[0.01, 0.02], fields=["c1"])
+    np.testing.assert_array_equal(res.t, [0.0, 0.01, 0.02, 0.05])
+    assert res.pressure("c1").shape == (4, 8)
+    with pytest.raises(PeelnetError, match="not stored"):
+        res.pressure("c2")
+    assert res.volume().shape == (4,)       # volume and series are always kept
+
+
+def test_failure_raises_with_partial_result():
+    net = manifold_network()
+    with pytest.raises(SolverError) as err:
+        pn.simulate(net, 0.1, cells=8, first_step=1e-6, dt_min=1e-3)
+    e = err.value
+    assert e.result is not None and e.result.status == "failed"
+    assert e.result.t[0] == 0.0
+    assert "t = " in str(e) and "worst unknown" in str(e)
+
+
+def test_step_budget_stops_cleanly():
+    net = manifold_network()
+    res = pn.simulate(net, 10.0, cells=8, max_steps=20)
+    assert res.status == "stopped"
+    assert res.stats["steps"] <= 40 and res.t[-1] < 10.0
+
+
+def test_bad_arguments():
+    net = manifold_network()
+    with pytest.raises(ValueError, match="t_end"):
+        pn.simulate(net, -1.0)
+    with pytest.raises(ValueError, match="method"):
+        pn.simulate(net, 1.0, method="rk4")
+    with pytest.raises(ValueError, match="rtol"):
+        pn.simulate(net, 1.0, rtol=0.0)
+    with pytest.raises(ValueError, match="initial"):
+        pn.simulate(net, 1.0, initial="wet")
+    with pytest.raises(ValueError, match="initial array must have"):
+        pn.simulate(net, 1.0, initial=np.zeros(3))
+    with pytest.raises(NetworkError, match="cells must be >= 1"):
+        pn.simulate(net, 1.0, cells=0)
+    res = pn.simulate(net, "20 ms", cells=4)
+    assert res.t[-1] == pytest.approx(0.02)
+
+
+def test_non_uniform_cells():
+    net = pn.Network(contact_gap=1e-13)
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=20e-3, **CH)
+    widths = np.geomspace(1, 20, 40)           # fine at the inlet, coarse downstream
+    res = pn.simulate(net, 0.05, cells={"c": widths})
+    w = res.widths("c")
+    assert w.sum() == pytest.approx(20e-3) and w[-1] / w[0] == pytest.approx(20)
+    assert res.mass_balance_error() < 1e-9
+    uni = pn.simulate(net, 0.05, cells=160)
+    assert res.front("c")[-1] == pytest.approx(uni.front("c")[-1], rel=3e-2)

@@ -1,0 +1,154 @@
+"""Transient runs against independent references, with fitted convergence orders.
+
+* dry channel filled at constant pressure (full law) vs the similarity solution,
+  computed here by shooting on the Boltzmann-variable ODE;
+* instantaneous release at a sealed end (thin-gap law) vs the Barenblatt solution.
+
+Every tolerance below comes from the convergence study in the same test: the order is
+fitted over a mesh sequence and asserted, and the finest-mesh error is held to its
+measured value with a margin of about 2 (measured values are quoted in the comments).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import peelnet as pn
+from peelnet.reference import Similarity, barenblatt, barenblatt_front
+
+R, A, MU, P0 = 0.25e-3, 2.11e-12, 1e-3, 30e3
+L_SIM = 40e-3          # long enough that the front stays inside up to t = 0.2 s
+
+
+def order(ns, errs):
+    return -np.polyfit(np.log(ns), np.log(errs), 1)[0]
+
+
+@pytest.fixture(scope="module")
+def similarity():
+    return Similarity(P0, R, A, MU)
+
+
+def filling(cells, **kw):
+    # contact gap 0.1 pm: its pre-wet bias (~h_c/2h) is then far below these errors
+    net = pn.Network(viscosity=MU, contact_gap=1e-13)
+    net.add_inlet("in", pressure=P0)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=L_SIM, radius=R, compliance=A)
+    return net, pn.simulate(net, 0.2, cells=cells, **kw)
+
+
+def test_similarity_reference_is_self_consistent(similarity):
+    """The shooting solution: p(0) = p0, p -> 0 at the front, front constant stable."""
+    assert similarity.pressure(0.0, 1.0) == pytest.approx(P0, rel=1e-9)
+    t = 0.1
+    zf = similarity.front(t)
+    assert similarity.pressure(zf * 1.0001, t) == 0.0
+    # p^3 ~ distance to the front: p(0.999 z_f) ~ 0.1 p0 (cube root of 1e-3)
+    assert 0.05 * P0 < similarity.pressure(zf * 0.999, t) < 0.2 * P0
+    thin = Similarity(P0, R, A, MU, thin=True)
+    assert thin.eta_f > similarity.eta_f            # the thin law over-predicts flow
+
+
+def test_front_and_profile_converge_to_similarity(similarity):
+    """Spatial convergence: mean L1 error over 41 times in [0.1, 0.2] s.
+
+    Measured (rtol 1e-6): N=32 1.15e-3, 64 4.2e-4, 128 1.5e-4, 256 6.8e-5 -> order ~1.4,
+    the R1-like order a uniform mesh allows at a degenerate front (DESIGN 1.7).
+    Front: 9e-3, 4e-3, 2.1e-3, 7.8e-4 (relative).
+    """
+    ts = np.linspace(0.1, 0.2, 41)
+    ns = [32, 64, 128, 256]
+    l1, fr = [], []
+    for n in ns:
+        _, res = filling(n, rtol=1e-6, save_at=ts)
+        w = res.widths("c")
+        edges = np.concatenate([[0.0], np.cumsum(w)])
+        e, f = [], []
+        for k, t in enumerate(res.t):
+            if t < 0.1:
+                continue
+            exact = similarity.cell_average(edges, t, sub=32)
+            e.append(np.sum(np.abs(res.pressure("c")[k] - exact) * w) / (P0 * similarity.front(t)))
+            f.append(abs(res.front("c")[k] / similarity.front(t) - 1))
+        l1.append(np.mean(e))
+        fr.append(np.mean(f))
+    q = order(ns, l1)
+    assert 1.2 < q < 1.7, (q, l1)
+    assert l1[-1] < 1.4e-4
+    assert order(ns, fr) > 0.9
+    assert fr[-1] < 2e-3
+
+
+@pytest.mark.parametrize("method, expected", [("euler", 1.0), ("bdf2", 2.0)])
+def test_time_order(method, expected):
+    """Fixed steps against a tight adaptive reference on the same mesh.
+
+    Measured: Euler 0.96-1.00, BDF2 2.0-2.3 between h = 4 ms and 0.5 ms.
+    """
+    _, ref = filling(64, rtol=1e-10, save_at=[0.1])
+    hs = [4e-3, 2e-3, 1e-3, 5e-4]
+    errs = []
+    for h in hs:
+        _, res = filling(64, method=method, fixed_step=h, save_at=[0.1])
+        errs.append(np.abs(res.pressure("c")[-1] - ref.pressure("c")[-1]).mean() / P0)
+    q = order(1 / np.array(hs), errs)
+    assert abs(q - expected) < 0.3, (q, errs)
+
+
+@pytest.mark.parametrize("end", ["sealed", "outlet"])
+def test_front_arrival_event_matches_similarity(similarity, end):
+    """The front reaches the channel end at t = (L/eta_f)^2 (self-similar until then);
+    the event time is interpolated inside the step. Measured relative error, first order
+    in the cell size: sealed end 3.9e-3 / 1.9e-3 / 8.9e-4 / 4.0e-4 and outlet
+    7.8e-3 / 3.9e-3 / 2.0e-3 / 9.6e-4 for 32 / 64 / 128 / 256 cells."""
+    L = 20e-3
+    net = pn.Network(viscosity=MU, contact_gap=1e-13)
+    net.add_inlet("in", pressure=P0)
+    if end == "sealed":
+        net.add_junction("end")
+    else:
+        net.add_outlet("end")
+    net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
+    t_arr = (L / similarity.eta_f) ** 2
+    res = pn.simulate(net, 1.5 * t_arr, cells=128, rtol=1e-5)
+    ev = res.events.where("front_reached", "end")
+    assert len(ev) == 1 and ev[0].via == "c"
+    assert ev[0].time == pytest.approx(t_arr, rel=4e-3)
+    # and no spurious arrival reported at the inlet
+    assert len(res.events.where("front_reached", "in")) == 0
+
+
+def _barenblatt_run(n, t0=0.05, t1=0.5, mass=9e1):
+    L = 30e-3
+    net = pn.Network(viscosity=MU, contact_gap=1e-13)
+    net.add_junction("sealed")
+    net.add_outlet("far")
+    net.add_channel("c", "sealed", "far", length=L, radius=R, compliance=A, law="thin")
+    edges = np.linspace(0, L, n + 1)
+    x, wq = np.polynomial.legendre.leggauss(16)
+    mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * (edges[1:] - edges[:-1])
+    pts = mid[:, None] + half[:, None] * x[None, :]
+    avg = lambda t, m: (barenblatt(pts, t, m, A, R, MU) * wq).sum(1) / 2  # noqa: E731
+    y0 = avg(t0, mass)
+    res = pn.simulate(net, t1 - t0, cells=n, initial=y0, rtol=1e-7, save_at=[])
+    m_disc = y0.sum() * L / n            # the discrete mass defines the reference
+    exact = avg(t1, m_disc)
+    err = np.sum(np.abs(res.pressure("c")[-1] - exact)) * (L / n) / m_disc
+    front = res.front("c")[-1] / barenblatt_front(t1, m_disc, A, R, MU) - 1
+    return err, front, res
+
+
+def test_barenblatt_release():
+    """Thin-gap law, mass released at a sealed end. Measured L1: N=50 1.3e-3,
+    100 4.5e-4, 200 1.8e-4 (order ~1.4); front within 3e-3 at N=200."""
+    ns = [50, 100, 200]
+    out = [_barenblatt_run(n) for n in ns]
+    errs = [o[0] for o in out]
+    assert order(ns, errs) > 1.1, errs
+    assert errs[-1] < 4e-4
+    assert abs(out[-1][1]) < 5e-3
+    # volume released stays in the channel (sealed end, front far from the outlet)
+    res = out[-1][2]
+    assert np.max(np.abs(res.volume() / res.volume()[0] - 1)) < 1e-12

@@ -256,3 +256,119 @@ def assemble_ref(K, P, q, nnz):
         np.add.at(dF, pos[m, col], val[m])
     np.add.at(F, K.src_row, np.asarray(q, float))
     return F, dF, V, dV, bflux
+
+
+@jit
+def assemble_step(K, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
+    """Residual and Jacobian of one implicit step, fused (the stepper's hot kernel).
+
+    ``R = V(y) - Vhist - hb F(y)`` for cells, ``R = -hb F(y)`` for nodes, and, when
+    ``want_jac``, ``Jd = dV/dy - hb dF/dy`` in the CSR data layout. Equals the
+    combination of :func:`assemble`'s outputs (tested), in one pass.
+    """
+    n_p = K.n_p
+    nc = K.n_cells
+    for i in range(n_p):
+        R[i] = 0.0
+    bflux[:] = 0.0
+    if want_jac:
+        Jd[:] = 0.0
+    for i in range(nc):
+        l = K.cell_law[i]
+        c = K.cell_ctrl[i]
+        pc = P[c] if c >= 0 else 0.0
+        u, dudp, dudpc, g, J = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i],
+                                        K.law_Uc[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        cG[i] = g
+        cJ[i] = J
+        wa = K.cell_w[i] * K.law_pir2[l]
+        v = wa * u
+        V[i] = v
+        R[i] = v - Vhist[i]
+        if want_jac:
+            Jd[K.cell_pos[i, 0]] += wa * dudp
+            if K.cell_pos[i, 1] >= 0:
+                Jd[K.cell_pos[i, 1]] += wa * dudpc
+    fp = K.face_pos
+    for f in range(K.face_L.size):
+        L = K.face_L[f]
+        Rr = K.face_R[f]
+        l = K.face_law[f]
+        cl = K.face_cL[f]
+        cr = K.face_cR[f]
+        if l >= 0 and cl >= 0 and cr >= 0 and K.face_ctrl[f] < 0:
+            # interior face of a channel: both sides are cells of its own law
+            kd = K.law_k[l] / K.face_d[f]
+            flux = kd / K.law_alpha[l] * (cJ[cl] - cJ[cr])
+            R[L] += hb * flux
+            R[Rr] -= hb * flux
+            if want_jac:
+                a = hb * kd * cG[cl]
+                b = hb * kd * cG[cr]
+                Jd[fp[f, 0]] += a
+                Jd[fp[f, 1]] -= b
+                Jd[fp[f, 2]] -= a
+                Jd[fp[f, 3]] += b
+            continue
+        if l < 0:
+            cond = K.face_cond[f]
+            flux = cond * (P[L] - P[Rr])
+            dqL = cond
+            dqR = -cond
+            dqc = 0.0
+        else:
+            kc = K.law_k[l]
+            alpha = K.law_alpha[l]
+            c = K.face_ctrl[f]
+            pc = P[c] if c >= 0 else 0.0
+            beta = K.face_beta[f]
+            if cl >= 0:
+                gL = cG[cl]
+                jL = cJ[cl]
+            else:
+                r = law_eval(P[L], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
+                             K.law_Ic[l], K.law_thin[l])
+                gL = r[3]
+                jL = r[4]
+            if cr >= 0:
+                gR = cG[cr]
+                jR = cJ[cr]
+            else:
+                r = law_eval(P[Rr], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
+                             K.law_Ic[l], K.law_thin[l])
+                gR = r[3]
+                jR = r[4]
+            d = K.face_d[f]
+            flux = kc / alpha * (jL - jR) / d
+            dqL = kc * gL / d
+            dqR = -kc * gR / d
+            dqc = -(beta / alpha) * kc * (gL - gR) / d
+        if L < n_p:
+            R[L] += hb * flux
+        if Rr < n_p:
+            R[Rr] -= hb * flux
+        if K.face_bL[f] >= 0:
+            bflux[K.face_bL[f]] += flux
+        if K.face_bR[f] >= 0:
+            bflux[K.face_bR[f]] -= flux
+        if want_jac:
+            j = fp[f, 0]
+            if j >= 0:
+                Jd[j] += hb * dqL
+            j = fp[f, 1]
+            if j >= 0:
+                Jd[j] += hb * dqR
+            j = fp[f, 2]
+            if j >= 0:
+                Jd[j] -= hb * dqL
+            j = fp[f, 3]
+            if j >= 0:
+                Jd[j] -= hb * dqR
+            j = fp[f, 4]
+            if j >= 0:
+                Jd[j] += hb * dqc
+            j = fp[f, 5]
+            if j >= 0:
+                Jd[j] -= hb * dqc
+    for k in range(K.src_row.size):
+        R[K.src_row[k]] -= hb * q[k]

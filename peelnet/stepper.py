@@ -34,7 +34,7 @@ import numpy as np
 
 from ._jit import jit
 from .gap import law_eval
-from .kernels import assemble, schedule_value
+from .kernels import assemble, assemble_step, schedule_value
 from .linalg import factor, solve
 
 # ---- option slots (fo: float options, io: int options) ---------------------------------
@@ -220,14 +220,16 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             need_jac = (not reuse) or ist[JAC_VALID] == 0
         if polish:
             need_jac = True
-        assemble(K, Wk.P, Wk.q, need_jac, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG,
-                 Wk.cJ)
+        if need_jac or st[JAC_HB] != hb:
+            # a new Jacobian (or a reused one at a new step size) is assembled into Jd
+            need_jac = True
+        assemble_step(K, Wk.P, Wk.q, need_jac, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
+                      Wk.cG, Wk.cJ)
         ist[NRES] += 1
-        _residual(K, Wk, hb, n_p)
         if inc_ok:
-            # increments have converged; accept once the global mass defect is negligible
-            # the defect of the books: cells and junctions (a flow inlet is booked with
-            # the flow that actually left it, so its own row does not count)
+            # increments have converged; accept once the global mass defect is negligible:
+            # the books cover cells and junctions (a flow inlet is booked with the flow
+            # that actually left it, so its own row does not count)
             sres = 0.0
             svol = 0.0
             for i in range(n_p):
@@ -246,22 +248,15 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             if it == maxit:
                 ist[FAIL_WHERE] = 4
                 return 1
-            for i in range(n_p):
-                Wk.P[i] = y[i]
-            assemble(K, Wk.P, Wk.q, True, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG,
-                     Wk.cJ)
-            ist[NRES] += 1
-            _residual(K, Wk, hb, n_p)
+            assemble_step(K, Wk.P, Wk.q, True, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
+                          Wk.cG, Wk.cJ)
             need_jac = True
         if it == maxit:
             return 1
         if need_jac:
             ist[NJAC] += 1
-            ist[JAC_VALID] = 1
             fresh = True
-        if need_jac or st[JAC_HB] != hb:
-            for j in range(Wk.Jd.size):
-                Wk.Jd[j] = Wk.dV[j] - hb * Wk.dF[j]
+            ist[JAC_VALID] = 1
             st[JAC_HB] = hb
             ist[NFAC] += 1
             if factor(LP, LW, Wk.Jd) != 0:
@@ -303,7 +298,6 @@ def _ydot(K, LP, LW, Wk, ist, n_p):
     """y' at the current P (cells: F / V'; nodes: 0) for the restart error estimate."""
     assemble(K, Wk.P, Wk.q, True, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG, Wk.cJ)
     ist[NRES] += 1
-    ist[JAC_VALID] = 1
     for i in range(K.n_cells):
         Wk.ydot[i] = Wk.F[i] / Wk.dV[K.cell_pos[i, 0]]
     for i in range(K.n_cells, n_p):

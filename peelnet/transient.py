@@ -172,6 +172,7 @@ class Stepper:
         self.st[S.H] = first
         self.st[S.FUN_T] = math.nan
         self.compile_time = 0.0
+        self.solve_time = 0.0
         self.events_raw: list = []
 
     @staticmethod
@@ -248,7 +249,9 @@ class Stepper:
         wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
         """
         while True:
+            t0 = _time.perf_counter()
             status = self._call(t_stop)
+            self.solve_time += _time.perf_counter() - t0
             if status == S.NEED_BC:
                 tr = float(self.st[S.T_REQ])
                 for b, fun in self._funs:
@@ -278,6 +281,7 @@ class Stepper:
                 "newton_iterations": int(i[S.NEWTON]), "jacobians": int(i[S.NJAC]),
                 "factorisations": int(i[S.NFAC]), "residuals": int(i[S.NRES]),
                 "newton_failures": int(i[S.NFAIL]), "compile_time": self.compile_time,
+                "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,
                 "rtol": float(self.fo[S.RTOL]), "atol": float(self.fo[S.ATOL])}
@@ -445,6 +449,7 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
                 kw[k] = getattr(options, k)
     opts = Options(**kw).check()
 
+    t_setup0 = _time.perf_counter()
     system = discretise(net, cells)
     y0 = initial_state(system, initial)
     p_scale = max(net.pressure_scale(), float(np.max(np.abs(y0), initial=0.0)))
@@ -478,6 +483,7 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
 
     stp = Stepper(system, opts, p_scale, t_end)
     t_wall0 = _time.perf_counter()
+    stp.setup_time = t_wall0 - t_setup0
     stp.init(y0, 0.0)
     meta = result_meta(system, stored, float(stp.fo[S.P_WET]))
     snap = _Snapshot(system, stored)
@@ -559,6 +565,7 @@ class _Failure(Exception):
 
 def _finish(stp: Stepper, rec: Recorder, status: str, t_wall0: float) -> Result:
     stats = stp.stats()
+    stats["setup_time"] = getattr(stp, "setup_time", 0.0)
     stats["wall_time"] = _time.perf_counter() - t_wall0
     stats["run_time"] = stats["wall_time"] - stats["compile_time"]
     stats["t_reached"] = stp.t

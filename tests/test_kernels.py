@@ -138,3 +138,28 @@ def test_sealed_end_has_no_unknown_and_no_face():
     system = discretise(net, 10)
     assert system.n_p == 10 and system.n_faces == 10
     assert system.node_slot["end"] == 9
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fused_step_kernel_equals_assemble(seed):
+    """assemble_step = (V - Vhist - hb F, dV - hb dF) from assemble."""
+    from peelnet.kernels import assemble_step
+
+    system = discretise(random_network(seed, prewet_fraction=0.5), cells=5)
+    y = _state(system, seed)
+    out, P, q = _eval(system, y)
+    hb = 3e-3
+    vhist = np.random.default_rng(seed).uniform(0, 1e-12, system.n_cells)
+    K = system.kern
+    R = np.zeros(system.n_p)
+    Jd = np.zeros(system.nnz)
+    V = np.zeros(K.n_cells)
+    bf = np.zeros(system.n_bnd)
+    assemble_step(K, P, q, True, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
+                  np.zeros(K.n_cells))
+    ref_R = -hb * out["F"]
+    ref_R[:K.n_cells] += out["V"] - vhist
+    np.testing.assert_allclose(R, ref_R, rtol=1e-12, atol=1e-12 * np.abs(ref_R).max())
+    ref_J = out["dV"] - hb * out["dF"]
+    np.testing.assert_allclose(Jd, ref_J, rtol=1e-12, atol=1e-12 * np.abs(ref_J).max())
+    np.testing.assert_allclose(bf, out["bflux"], rtol=1e-12, atol=1e-30)

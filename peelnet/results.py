@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -270,6 +271,30 @@ class Result:
                 f"{len(self.channels)} channels, {self.stats.get('steps', '?')} steps>")
 
     # -- files -------------------------------------------------------------------------
+    def to_csv(self, path) -> None:
+        """Time series as CSV: node pressures (Pa), edge flows at start and end (m^3/s),
+        channel fronts (m), boundary volumes (m^3) and the stored volume (m^3)."""
+        import csv
+
+        cols = {"t_s": self.t}
+        for n in self.nodes:
+            cols[f"p_{n}_Pa"] = self.node_pressure(n)
+        for e in self.edges:
+            cols[f"q_{e}_start_m3s"] = self.flow(e, "start")
+            cols[f"q_{e}_end_m3s"] = self.flow(e, "end")
+        if self.p_cells is not None:
+            for c in self.channels:
+                if self.meta["channels"][c].get("stored", True):
+                    cols[f"front_{c}_m"] = self.front(c)
+        for b in self.meta["boundaries"]:
+            cols[f"volume_in_{b}_m3"] = self.boundary_volume(b)
+        cols["stored_volume_m3"] = self.vol
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            for k in range(self.t.size):
+                w.writerow([repr(float(v[k])) for v in cols.values()])
+
     def save(self, path) -> None:
         """Write the result to an HDF5 file (read it back with :func:`peelnet.load`)."""
         rec = Recorder(self.meta, path=path, store_fields=self.p_cells is not None,
@@ -284,8 +309,11 @@ class Result:
 class Recorder:
     """Collects snapshots of a run in memory and, optionally, appends them to HDF5."""
 
-    def __init__(self, meta: dict, path=None, store_fields: bool = True, scene_text=None):
+    def __init__(self, meta: dict, path=None, store_fields: bool = True, scene_text=None,
+                 flush_every: float = 1.0):
         self.meta = meta
+        self.flush_every = flush_every
+        self._flushed = time.monotonic()
         self.store_fields = store_fields
         self.t, self.p, self.a, self.node_p, self.edge_q, self.bvol, self.vol = \
             [], [], [], [], [], [], []
@@ -343,7 +371,12 @@ class Recorder:
                 ds = f[name]
                 ds.resize(k, axis=0)
                 ds[k - 1] = val
-            f.flush()
+            # flushing costs milliseconds: at most once a second (an interrupt or a
+            # failure closes the file, which flushes everything)
+            now = time.monotonic()
+            if now - self._flushed > self.flush_every:
+                f.flush()
+                self._flushed = now
 
     def result(self, status="complete", events=None, stats=None, extra=None) -> Result:
         n = len(self.t)

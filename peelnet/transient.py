@@ -173,6 +173,7 @@ class Stepper:
         self.st[S.FUN_T] = math.nan
         self.compile_time = 0.0
         self.solve_time = 0.0
+        self._adaptive = True
         self.events_raw: list = []
 
     @staticmethod
@@ -251,7 +252,13 @@ class Stepper:
         while True:
             t0 = _time.perf_counter()
             status = self._call(t_stop)
-            self.solve_time += _time.perf_counter() - t0
+            dt = _time.perf_counter() - t0
+            self.solve_time += dt
+            if status == S.BUDGET and self._adaptive:
+                # keep each compiled call near 0.25 s, so Ctrl-C and progress stay prompt
+                done = max(int(self.ist[S.CALL_STEPS]), 1)
+                want = int(done * 0.25 / max(dt, 1e-6))
+                self.io[S.MAX_STEPS] = int(min(max(want, 16), 200000))
             if status == S.NEED_BC:
                 tr = float(self.st[S.T_REQ])
                 for b, fun in self._funs:
@@ -523,6 +530,7 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
 
     if max_steps is not None:
         stp.io[S.MAX_STEPS] = max(1, min(int(stp.io[S.MAX_STEPS]), int(max_steps)))
+        stp._adaptive = False
     status_text = "complete"
     try:
         for ts in save[1:]:

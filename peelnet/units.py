@@ -38,7 +38,10 @@ def ureg():
     if _UREG is None:
         import pint
 
-        _UREG = pint.UnitRegistry()
+        try:  # parsed definitions cached on disk: ~30 ms instead of ~250 ms
+            _UREG = pint.UnitRegistry(cache_folder=":auto:")
+        except Exception:  # pragma: no cover - unwritable cache folder
+            _UREG = pint.UnitRegistry()
         # Engineering spellings that scene files use.
         _UREG.define("bar_gauge = bar")
     return _UREG

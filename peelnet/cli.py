@@ -51,6 +51,13 @@ def _load(args):
 
 # ---------------------------------------------------------------------------------------
 
+def _n_saves(run):
+    from .scene import save_times
+
+    spec = run.get("save")
+    return 101 if spec is None else len(save_times(spec, run["t_end"]))
+
+
 def cmd_info(args) -> int:
     from .discretise import discretise
     from .linalg import make_plan
@@ -88,7 +95,7 @@ def cmd_info(args) -> int:
     if r.get("t_end"):
         print(f"will compute: transient from t = 0 ({r.get('initial', 'dry')}) to "
               f"{r['t_end']:g} s, {r.get('method', 'bdf2')}, rtol {r.get('rtol', 1e-4):g}, "
-              f"{len(r['save']) if r.get('save') else 101} saved times")
+              f"{_n_saves(r)} saved times")
     else:
         print("will compute: steady state only (no run.t_end)")
     o = sc.output

@@ -33,6 +33,7 @@ Kern = namedtuple("Kern", [
     "n_cells",
     # laws (one per channel)
     "law_U0", "law_alpha", "law_Uc", "law_Jc", "law_Ic", "law_k", "law_pir2", "law_thin",
+    "law_Ul", "law_fc", "law_PD",   # leak floor (valve spans): area floor, series, P(D)
     # cells
     "cell_law", "cell_w", "cell_beta", "cell_ctrl",
     # faces
@@ -212,9 +213,8 @@ def discretise(net, cells=64) -> System:
         node_slot[n] = int(cell_offset[c + 1] - 1 if side == "end" else cell_offset[c])
     bnd_index = {n: k for k, n in enumerate(dirichlet + flows)}
 
-    # ---- laws ---------------------------------------------------------------------------
+    # ---- laws (one per channel; valves append their own) -------------------------------
     laws = [net.law(c) for c in chans]
-    lawc = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
 
     cell_law = np.repeat(np.arange(len(chans), dtype=np.int64), np.diff(cell_offset))
     cell_beta = np.zeros(n_cells)
@@ -266,16 +266,22 @@ def discretise(net, cells=64) -> System:
     if net.valves:
         from .valves import apply_valves
 
-        apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, face_L, face_R,
-                     edge_faces, cell_beta, cell_ctrl, face_beta, face_ctrl, extra)
+        apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, fL, fR, flaw,
+                     edge_faces, cell_law, cell_beta, cell_ctrl, face_beta, face_ctrl, extra)
     # A cached cell value may be reused for a face only when the face law is the cell law.
     fcL_a = np.array(fcL, dtype=np.int64)
     fcR_a = np.array(fcR, dtype=np.int64)
     for f in range(n_faces):
         for arr in (fcL_a, fcR_a):
             cidx = arr[f]
-            if cidx >= 0 and (face_beta[f] != cell_beta[cidx] or face_ctrl[f] != cell_ctrl[cidx]):
+            if cidx >= 0 and (face_beta[f] != cell_beta[cidx] or face_ctrl[f] != cell_ctrl[cidx]
+                              or flaw[f] != cell_law[cidx]):
                 arr[f] = -1
+    lawc = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
+    leaks = [l.leak_constants() for l in laws]
+    law_Ul = np.array([x[0] for x in leaks], dtype=float)
+    law_fc = np.array([x[1] for x in leaks], dtype=float).reshape(len(laws), -1)
+    law_PD = np.array([x[2] for x in leaks], dtype=float)
 
     # ---- sources ------------------------------------------------------------------------
     src_row = np.array([node_slot[n] for n in flows], dtype=np.int64)
@@ -363,6 +369,7 @@ def discretise(net, cells=64) -> System:
         law_U0=lawc[:, 0].copy(), law_alpha=lawc[:, 1].copy(), law_Uc=lawc[:, 2].copy(),
         law_Jc=lawc[:, 3].copy(), law_Ic=lawc[:, 4].copy(), law_k=lawc[:, 5].copy(),
         law_pir2=lawc[:, 6].copy(), law_thin=lawc[:, 7].astype(np.bool_),
+        law_Ul=law_Ul, law_fc=np.ascontiguousarray(law_fc), law_PD=law_PD,
         cell_law=cell_law, cell_w=w_all.copy(), cell_beta=cell_beta, cell_ctrl=cell_ctrl,
         face_L=face_L, face_R=face_R, face_d=np.array(fd, dtype=float),
         face_law=np.array(flaw, dtype=np.int64), face_cond=np.array(fcond, dtype=float),

@@ -153,6 +153,70 @@ def law_eval(p, pc, U0, alpha, beta, Uc, Jc, Ic, thin):
     return u, alpha * fp, -beta * fp, u * u * u * ph, Uc * Uc * u * u * pj
 
 
+#: Terms of the leak-floor series G(Ul + w) = sum_k c_k w^k kept by the kernels.
+N_LEAK = 16
+
+
+def leak_coefficients(Ul, thin=False):
+    """Taylor coefficients ``c_k`` of ``G(Ul + w)`` in ``w`` (exact series of G at Ul)."""
+    from math import comb
+
+    c = np.zeros(N_LEAK)
+    if thin:
+        c[:4] = [Ul ** 3 / 6.0, Ul ** 2 / 2.0, Ul / 2.0, 1.0 / 6.0]
+        return c
+    for k in range(N_LEAK):
+        s = 0.0
+        for j in range(TAYLOR_G.size):
+            m = j + 3
+            if m < k:
+                continue
+            term = TAYLOR_G[j] * comb(m, k) * Ul ** (m - k)
+            s += term
+            if m > k + 3 and abs(term) < 1e-20 * abs(s):
+                break
+        c[k] = s
+    return c
+
+
+def leak_P(c, x):
+    """``P(x) = sum_{k>=2} c_k x^(k-1) / (k-1)`` (the regular part of the floor integral)."""
+    s = 0.0
+    for k in range(N_LEAK - 1, 1, -1):
+        s = s * x + c[k] / (k - 1)
+    return s * x
+
+
+@jit
+def law_eval_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, l, PD):
+    """Gap law with a leak floor: below the transition ``Uc = Ul + D`` the stored area is
+    ``u = Ul + D^2 / (2 D - (X - Ul))`` (C1 at ``Uc``, tending to the leak area ``Ul``
+    however hard the gap is squeezed). ``J`` has its reference at ``Uc`` and, below, the
+    exact integral of the series ``G(Ul + w) = sum c_k w^k`` (row ``l`` of ``fc``):
+    ``J = Jc - D^2 [c0 (1/w - 1/D) + c1 ln(D/w) + P(D) - P(w)]``.
+    """
+    X = U0 + alpha * p - beta * pc
+    if X >= Uc:
+        if thin:
+            X2 = X * X
+            return X, alpha, -beta, X2 * X / 6.0, Jc + X2 * X2 / 24.0 - Ic
+        g, i = GI(X)
+        return X, alpha, -beta, g, Jc + i - Ic
+    D = Uc - Ul
+    w = D * D / (2.0 * D - (X - Ul))
+    u = Ul + w
+    fp = (w / D) * (w / D)
+    g = 0.0
+    for k in range(N_LEAK - 1, -1, -1):
+        g = g * w + fc[l, k]
+    P = 0.0
+    for k in range(N_LEAK - 1, 1, -1):
+        P = P * w + fc[l, k] / (k - 1)
+    P *= w
+    F = fc[l, 0] * (1.0 / w - 1.0 / D) + fc[l, 1] * math.log(D / w) + PD - P
+    return u, alpha * fp, -beta * fp, g, Jc - D * D * F
+
+
 # ---------------------------------------------------------------------------------------
 # numpy twins, written straight from the formulas (slow, for tests and small jobs)
 # ---------------------------------------------------------------------------------------
@@ -197,23 +261,38 @@ def I_ref(u):
     return np.where(u < U_SERIES, small, big)
 
 
-def law_eval_ref(p, pc, U0, alpha, beta, Uc, thin=False):
-    """Numpy twin of :func:`law_eval` (vectorised); returns the same five arrays."""
+def law_eval_ref(p, pc, U0, alpha, beta, Uc, thin=False, Ul=0.0, fc=None, PD=0.0):
+    """Numpy twin of :func:`law_eval` / :func:`law_eval_leak` (vectorised); returns the same
+    five arrays. ``Ul``, ``fc`` (rows of leak coefficients) and ``PD`` select the leak
+    floor where ``Ul > 0``."""
     p, pc = np.broadcast_arrays(np.asarray(p, float), np.asarray(pc, float))
     X = U0 + alpha * p - beta * pc
-    wet = X >= Uc
-    d = 2 * Uc - X
+    Ul = np.broadcast_to(np.asarray(Ul, float), X.shape)
+    Ucf = np.broadcast_to(np.asarray(Uc, float), X.shape)
+    thin = np.broadcast_to(np.asarray(thin, dtype=bool), X.shape)
+    leak = Ul > 0
+    wet = X >= Ucf
+    D = Ucf - Ul
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(wet, X, Uc * Uc / d)
-        fp = np.where(wet, 1.0, (Uc / d) ** 2)
-    thin = np.asarray(thin, dtype=bool)
+        w = D * D / (2 * D - (X - Ul))
+        u = np.where(wet, X, Ul + w)
+        fp = np.where(wet, 1.0, (w / D) ** 2)
     floorJ = np.array([TAYLOR_G[k] / (k + 2) for k in range(TAYLOR_G.size)])
-    Ucf = np.asarray(Uc, float)
     g = np.where(thin, u ** 3 / 6, G_ref(u))
-    Jc = np.where(thin, Ucf ** 4 / 12, Ucf ** 2 * _taylor(floorJ, Ucf, 2))
+    Jc_plain = np.where(thin, Ucf ** 4 / 12, Ucf ** 2 * _taylor(floorJ, Ucf, 2))
+    Jc = np.where(leak, 0.0, Jc_plain)
     Ic = np.where(thin, Ucf ** 4 / 24, I_ref(Ucf))
     Iu = np.where(thin, u ** 4 / 24, I_ref(u))
     Jfl = np.where(thin, Ucf ** 2 * u ** 2 / 12, Ucf ** 2 * _taylor(floorJ, u, 2))
+    if np.any(leak):
+        fcb = np.broadcast_to(np.asarray(fc, float), X.shape + (np.shape(fc)[-1],))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            P = np.zeros(X.shape)
+            for k in range(fcb.shape[-1] - 1, 1, -1):
+                P = P * w + fcb[..., k] / (k - 1)
+            P = P * w
+            F = fcb[..., 0] * (1 / w - 1 / D) + fcb[..., 1] * np.log(D / w) + PD - P
+        Jfl = np.where(leak, -D * D * F, Jfl)
     J = np.where(wet, Jc + Iu - Ic, Jfl)
     return u, alpha * fp, -beta * fp, g, J
 
@@ -259,6 +338,16 @@ def _vec_law(p, pc, U0, alpha, beta, Uc, Jc, Ic, thin, u, dudp, g, J):
         J[i] = r[4]
 
 
+@jit
+def _vec_law_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, PD, u, dudp, g, J):
+    for i in range(p.size):
+        r = law_eval_leak(p[i], pc[i], U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, 0, PD)
+        u[i] = r[0]
+        dudp[i] = r[1]
+        g[i] = r[3]
+        J[i] = r[4]
+
+
 def gap_from_area(A, radius):
     """Gap ``h`` (m) of an annulus of area ``A`` around a core of radius ``radius``."""
     u = np.asarray(A, dtype=float) / (math.pi * radius * radius)
@@ -296,6 +385,9 @@ class GapLaw:
     thin : bool
         Use the thin-gap limit ``G = u^3/6`` (the source paper's law) instead of the
         full annulus law.
+    leak_gap : float
+        A floor that the gap approaches however hard it is squeezed (m; valve spans):
+        the stored area tends to that of this gap instead of 0. 0: no leak.
     """
 
     radius: float
@@ -304,6 +396,7 @@ class GapLaw:
     prewet: float = 0.0
     contact_gap: float = DEFAULT_CONTACT_GAP
     thin: bool = False
+    leak_gap: float = 0.0
 
     def __post_init__(self):
         if self.Uc > UC_MAX:
@@ -332,8 +425,17 @@ class GapLaw:
         return self.compliance / self.pir2
 
     @property
+    def Ul(self):
+        """Dimensionless leak area (0 without a leak floor)."""
+        return float(area_from_gap(self.leak_gap, self.radius)) / self.pir2
+
+    @property
     def Uc(self):
-        return self.Ac / self.pir2
+        """Contact transition: below it the floor takes over."""
+        c = self.Ac / self.pir2
+        if self.leak_gap > 0:
+            return self.Ul + max(self.Ul, c)
+        return c
 
     @property
     def kcoef(self):
@@ -341,6 +443,8 @@ class GapLaw:
 
     @property
     def Jc(self):
+        if self.leak_gap > 0:
+            return 0.0            # reference of the potential at the transition
         if self.thin:
             return self.Uc ** 4 / 12.0
         return self.Uc ** 4 * float(np.polyval(_FLOOR_J[::-1], self.Uc))
@@ -356,6 +460,13 @@ class GapLaw:
         return (self.U0, self.alpha, self.Uc, self.Jc, self.Ic, self.kcoef, self.pir2,
                 float(self.thin))
 
+    def leak_constants(self):
+        """``(Ul, c_k, P(D))`` of the leak floor (zeros without one)."""
+        if self.leak_gap <= 0:
+            return 0.0, np.zeros(N_LEAK), 0.0
+        c = leak_coefficients(self.Ul, self.thin)
+        return self.Ul, c, leak_P(c, self.Uc - self.Ul)
+
     # -- vectorised evaluation (compiled) ----------------------------------------------
     def _eval(self, p, pc=0.0, beta=0.0):
         p = np.asarray(p, dtype=float)
@@ -363,8 +474,13 @@ class GapLaw:
         pf = np.ascontiguousarray(p.ravel())
         pcf = np.ascontiguousarray(np.broadcast_to(np.asarray(pc, float), shape).ravel())
         u, dudp, g, J = (np.empty_like(pf) for _ in range(4))
-        _vec_law(pf, pcf, self.U0, self.alpha, beta, self.Uc, self.Jc, self.Ic, self.thin,
-                 u, dudp, g, J)
+        if self.leak_gap > 0:
+            Ul, c, PD = self.leak_constants()
+            _vec_law_leak(pf, pcf, self.U0, self.alpha, beta, self.Uc, Ul, self.Jc, self.Ic,
+                          self.thin, c.reshape(1, -1), PD, u, dudp, g, J)
+        else:
+            _vec_law(pf, pcf, self.U0, self.alpha, beta, self.Uc, self.Jc, self.Ic, self.thin,
+                     u, dudp, g, J)
         return (u.reshape(shape), dudp.reshape(shape), g.reshape(shape), J.reshape(shape))
 
     def area(self, p, pc=0.0, beta=0.0):

@@ -18,9 +18,20 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import jit
-from .gap import law_eval, law_eval_ref
+from .gap import law_eval, law_eval_leak, law_eval_ref
 
 __all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value"]
+
+
+@jit(inline="always")
+def law_at(K, l, p, pc, beta):
+    """The law of index ``l`` (with its leak floor when it has one)."""
+    if K.law_Ul[l] > 0.0:
+        return law_eval_leak(p, pc, K.law_U0[l], K.law_alpha[l], beta, K.law_Uc[l],
+                             K.law_Ul[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l], K.law_fc, l,
+                             K.law_PD[l])
+    return law_eval(p, pc, K.law_U0[l], K.law_alpha[l], beta, K.law_Uc[l], K.law_Jc[l],
+                    K.law_Ic[l], K.law_thin[l])
 
 
 @jit
@@ -36,8 +47,7 @@ def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
         l = K.cell_law[i]
         c = K.cell_ctrl[i]
         pc = P[c] if c >= 0 else 0.0
-        u, dudp, dudpc, g, J = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i],
-                                        K.law_Uc[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        u, dudp, dudpc, g, J = law_at(K, l, P[i], pc, K.cell_beta[i])
         cu[i] = u
         cG[i] = g
         cJ[i] = J
@@ -69,8 +79,7 @@ def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
                 gL = cG[cl]
                 jL = cJ[cl]
             else:
-                r = law_eval(P[L], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
-                             K.law_Ic[l], K.law_thin[l])
+                r = law_at(K, l, P[L], pc, beta)
                 gL = r[3]
                 jL = r[4]
             cr = K.face_cR[f]
@@ -78,8 +87,7 @@ def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
                 gR = cG[cr]
                 jR = cJ[cr]
             else:
-                r = law_eval(P[R], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
-                             K.law_Ic[l], K.law_thin[l])
+                r = law_at(K, l, P[R], pc, beta)
                 gR = r[3]
                 jR = r[4]
             d = K.face_d[f]
@@ -137,10 +145,8 @@ def boundary_flux(K, P, bflux):
         else:
             c = K.face_ctrl[f]
             pc = P[c] if c >= 0 else 0.0
-            a = law_eval(P[L], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
-                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
-            b = law_eval(P[R], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
-                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            a = law_at(K, l, P[L], pc, K.face_beta[f])
+            b = law_at(K, l, P[R], pc, K.face_beta[f])
             flux = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
         if bl >= 0:
             bflux[bl] += flux
@@ -160,10 +166,8 @@ def face_fluxes(K, P, out):
         else:
             c = K.face_ctrl[f]
             pc = P[c] if c >= 0 else 0.0
-            a = law_eval(P[L], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
-                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
-            b = law_eval(P[R], pc, K.law_U0[l], K.law_alpha[l], K.face_beta[f], K.law_Uc[l],
-                         K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+            a = law_at(K, l, P[L], pc, K.face_beta[f])
+            b = law_at(K, l, P[R], pc, K.face_beta[f])
             out[f] = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
 
 
@@ -174,8 +178,7 @@ def cell_areas(K, P, out):
         l = K.cell_law[i]
         c = K.cell_ctrl[i]
         pc = P[c] if c >= 0 else 0.0
-        r = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i], K.law_Uc[l],
-                     K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        r = law_at(K, l, P[i], pc, K.cell_beta[i])
         out[i] = r[0] * K.law_pir2[l]
 
 
@@ -215,7 +218,8 @@ def assemble_ref(K, P, q, nnz):
     l = K.cell_law
     pc = np.where(K.cell_ctrl >= 0, P[np.maximum(K.cell_ctrl, 0)], 0.0)
     u, dudp, dudpc, _, _ = law_eval_ref(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta,
-                                        K.law_Uc[l], K.law_thin[l] > 0)
+                                        K.law_Uc[l], K.law_thin[l] > 0, K.law_Ul[l],
+                                        K.law_fc[l], K.law_PD[l])
     wa = K.cell_w * K.law_pir2[l]
     V = wa * u
     np.add.at(dV, K.cell_pos[:, 0], wa * dudp)
@@ -236,7 +240,7 @@ def assemble_ref(K, P, q, nnz):
         ll = fl[pk]
         pcf = np.where(K.face_ctrl[pk] >= 0, P[np.maximum(K.face_ctrl[pk], 0)], 0.0)
         args = (K.law_U0[ll], K.law_alpha[ll], K.face_beta[pk], K.law_Uc[ll],
-                K.law_thin[ll] > 0)
+                K.law_thin[ll] > 0, K.law_Ul[ll], K.law_fc[ll], K.law_PD[ll])
         _, _, _, gL, jL = law_eval_ref(P[L[pk]], pcf, *args)
         _, _, _, gR, jR = law_eval_ref(P[R[pk]], pcf, *args)
         kc, al, d = K.law_k[ll], K.law_alpha[ll], K.face_d[pk]
@@ -277,8 +281,7 @@ def assemble_step(K, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
         l = K.cell_law[i]
         c = K.cell_ctrl[i]
         pc = P[c] if c >= 0 else 0.0
-        u, dudp, dudpc, g, J = law_eval(P[i], pc, K.law_U0[l], K.law_alpha[l], K.cell_beta[i],
-                                        K.law_Uc[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l])
+        u, dudp, dudpc, g, J = law_at(K, l, P[i], pc, K.cell_beta[i])
         cG[i] = g
         cJ[i] = J
         wa = K.cell_w[i] * K.law_pir2[l]
@@ -326,16 +329,14 @@ def assemble_step(K, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
                 gL = cG[cl]
                 jL = cJ[cl]
             else:
-                r = law_eval(P[L], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
-                             K.law_Ic[l], K.law_thin[l])
+                r = law_at(K, l, P[L], pc, beta)
                 gL = r[3]
                 jL = r[4]
             if cr >= 0:
                 gR = cG[cr]
                 jR = cJ[cr]
             else:
-                r = law_eval(P[Rr], pc, K.law_U0[l], alpha, beta, K.law_Uc[l], K.law_Jc[l],
-                             K.law_Ic[l], K.law_thin[l])
+                r = law_at(K, l, P[Rr], pc, beta)
                 gR = r[3]
                 jR = r[4]
             d = K.face_d[f]

@@ -211,8 +211,13 @@ def factor(P, W, Jd):
 
 
 @jit
-def solve(P, W, Jd, b, x):
-    """Solve ``J x = b`` with the factors in ``W`` (``b`` and ``x`` may not alias)."""
+def solve_nodes(P, W, Jd, b, x):
+    """First half of :func:`solve`: ``x[:n_cells] = T^-1 b_cells`` and the node unknowns.
+
+    The cells still lack their node coupling, which :func:`back_substitute` subtracts;
+    between the two the node increments may be changed (the stepper's potential-space
+    node update), and the cell increments then follow consistently.
+    """
     n_ch = P.ch_off.size - 1
     nc = P.n_cells
     for i in range(nc):
@@ -245,11 +250,27 @@ def solve(P, W, Jd, b, x):
         rn[k] = s / AB[k, kl]
     for j in range(n):
         x[nc + j] = rn[P.perm[j]]
+
+
+@jit
+def back_substitute(P, W, x):
+    """Second half of :func:`solve`: ``x_cells -= X x_nodes``."""
+    n_ch = P.ch_off.size - 1
+    nc = P.n_cells
+    if P.n_nodes == 0:
+        return
     for c in range(n_ch):
         for k in range(P.ch_ncol[c]):
             xn = x[nc + P.ch_col[c, k]]
             for i in range(P.ch_off[c], P.ch_off[c + 1]):
                 x[i] -= W.X[i, k] * xn
+
+
+@jit
+def solve(P, W, Jd, b, x):
+    """Solve ``J x = b`` with the factors in ``W`` (``b`` and ``x`` may not alias)."""
+    solve_nodes(P, W, Jd, b, x)
+    back_substitute(P, W, x)
 
 
 def solve_ref(indptr, indices, data, n_p, b):

@@ -270,6 +270,33 @@ class Network:
         self._g.add_edge(u, v, key=name, kind="manifold", length=L, radius=R)
         self._edges[name] = (u, v)
 
+    def add_valve(self, name: str, channel: str, span, control: str, coupling,
+                  leak_gap=None, footprint: str = "cosine") -> None:
+        """Add a pressure-coupled valve on a span of a peeling channel.
+
+        Inside the span the gap area is ``A0 + a p - coupling * a * p_c * chi(z)`` with
+        ``p_c`` the pressure of node ``control`` and ``chi`` a raised-cosine footprint.
+
+        Parameters
+        ----------
+        channel : str
+            The peeling channel squeezed by the valve.
+        span : (float, float)
+            Start and end of the footprint as fractions of the channel length.
+        control : str
+            Node whose pressure drives the valve (an inlet with a schedule, or a junction
+            on a control line). A pressure inlet that only drives valves needs no edges.
+        coupling : float
+            ``b / a``: area squeezed per control pascal relative to the channel's
+            compliance. The valve closes at about ``p_line / coupling``.
+        leak_gap : float or quantity, optional
+            Gap left when fully closed (m); default
+            :data:`peelnet.valves.DEFAULT_LEAK_GAP` (20 nm).
+        """
+        from .valves import add_valve
+
+        add_valve(self, name, channel, span, control, coupling, leak_gap, footprint)
+
     def manifold_conductance(self, name: str) -> float:
         """Poiseuille conductance ``pi R^4 / (8 mu L)`` (m^3/(Pa s)) of a manifold."""
         d = self.edge(name)
@@ -286,7 +313,9 @@ class Network:
         """Check the whole network; raise :class:`NetworkError` naming what is wrong."""
         if not self._edges:
             raise NetworkError("the network has no edges")
-        lonely = [n for n in self._g.nodes if self._g.degree(n) == 0]
+        controls = {v["control"] for v in self.valves.values()}
+        lonely = [n for n in self._g.nodes if self._g.degree(n) == 0
+                  and not (n in controls and self._g.nodes[n]["control"] == "pressure")]
         if lonely:
             raise NetworkError(f"node(s) {', '.join(map(repr, lonely))} have no edges")
         for comp in nx.weakly_connected_components(self._g):
@@ -299,8 +328,13 @@ class Network:
             self._check_valve(name, valve)
         return self
 
-    def _check_valve(self, name, valve):  # extended by the valve module
-        pass
+    def _check_valve(self, name, valve):
+        if valve["channel"] not in self._edges or self.edge(valve["channel"])["kind"] != \
+                "channel":
+            raise NetworkError(f"valve {name!r}: channel {valve['channel']!r} is not a "
+                               f"peeling channel of the network")
+        if valve["control"] not in self._g.nodes:
+            raise NetworkError(f"valve {name!r}: control node {valve['control']!r} is gone")
 
     # ---------------------------------------------------------------------------------
     # networkx round trip

@@ -95,13 +95,16 @@ def sqrt_fit(t, front, length=None):
 def plot_fronts(res, path, channels=None):
     """Front positions versus time, each with its fitted ``c sqrt(t)`` (dashed)."""
     plt = _plt()
-    chans = _pick(channels or _stored(res), 6)
+    fronts = {}
+    for ch in channels or _stored(res):
+        f = res.front(ch)
+        if np.any(np.isfinite(f) & (f > 0)):
+            fronts[ch] = f
+    chans = _pick(list(fronts), 6)
     fig, ax = plt.subplots(figsize=(6, 4))
     drawn = False
     for ch in chans:
-        f = res.front(ch)
-        if not np.any(np.isfinite(f) & (f > 0)):
-            continue
+        f = fronts[ch]
         L = res.meta["channels"][ch]["length"]
         line, = ax.plot(res.t, f * 1e3, label=ch)
         c = sqrt_fit(res.t, f, L)
@@ -111,11 +114,12 @@ def plot_fronts(res, path, channels=None):
                     lw=1, label=f"{c * 1e3:.3g} mm/sqrt(s) sqrt(t)")
         drawn = True
     if not drawn:
-        plt.close(fig)
-        return None
+        ax.text(0.5, 0.5, "no dry front in this run", ha="center", va="center",
+                transform=ax.transAxes)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("front position (mm)")
-    ax.legend(fontsize=7)
+    if drawn:
+        ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -147,6 +147,7 @@ class Result:
     stats: dict = field(default_factory=dict)
     status: str = "complete"
     extra: dict = field(default_factory=dict)
+    valve_c: np.ndarray | None = None   # (n_saved, n_valves, 3): centre p, A, control p
 
     # -- lookup ------------------------------------------------------------------------
     def _channel(self, edge):
@@ -253,6 +254,35 @@ class Result:
             raise NetworkError(f"{node!r} is not a boundary node (boundaries: {', '.join(b)})")
         return self.bvol[:, b.index(node)]
 
+    @property
+    def valves(self) -> list:
+        return list(self.meta.get("valves", {}))
+
+    def closure(self, valve: str) -> np.ndarray:
+        """Closure of ``valve`` at the saved times: 0 open, 1 at the leak floor.
+
+        ``(A_open - A) / (A_open - A_leak)`` at the valve's most squeezed cell, with
+        ``A_open = A0 + a p`` the area the same pressure would open without the valve.
+        """
+        vm = self.meta.get("valves", {})
+        if valve not in vm:
+            raise NetworkError(f"unknown valve {valve!r}{_suggest(valve, vm)}")
+        d = vm[valve]
+        c = self.valve_c[:, d["index"], :]
+        p, A = c[:, 0], c[:, 1]
+        A_open = np.maximum(d["A0"] + d["a"] * p, d["A_leak"])
+        span = A_open - d["A_leak"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(span > 0, (A_open - A) / span, 0.0)
+        return np.clip(out, 0.0, 1.0)
+
+    def control_pressure(self, valve: str) -> np.ndarray:
+        """Pressure driving ``valve`` at the saved times (Pa)."""
+        d = self.meta.get("valves", {}).get(valve)
+        if d is None:
+            raise NetworkError(f"unknown valve {valve!r}")
+        return self.valve_c[:, d["index"], 2]
+
     def mass_balance_error(self) -> float:
         """max_t |V(t) - V(0) - sum_b B_b(t)| / max(max_t V, max_t sum |B|)."""
         net_in = self.bvol.sum(axis=1) if self.bvol.size else np.zeros_like(self.vol)
@@ -302,7 +332,8 @@ class Result:
         for k in range(self.t.size):
             rec.append(self.t[k], None if self.p_cells is None else self.p_cells[k],
                        None if self.a_cells is None else self.a_cells[k], self.node_p[k],
-                       self.edge_q[k], self.bvol[k], self.vol[k])
+                       self.edge_q[k], self.bvol[k], self.vol[k],
+                       None if self.valve_c is None else self.valve_c[k])
         rec.finish(self.status, self.events, self.stats, self.extra)
 
 
@@ -317,6 +348,8 @@ class Recorder:
         self.store_fields = store_fields
         self.t, self.p, self.a, self.node_p, self.edge_q, self.bvol, self.vol = \
             [], [], [], [], [], [], []
+        self.valve_c = []
+        self.n_valves = len(meta.get("valves", {}))
         self.path = path
         self._h5 = None
         if path is not None:
@@ -348,10 +381,14 @@ class Recorder:
             mk("edges/flow", (ne, 2))
             mk("boundary/volume", (nb,))
             mk("volume", ())
+            if meta.get("valves"):
+                mk("valves/centre", (len(meta["valves"]), 3))
             f.flush()
             self._h5 = f
 
-    def append(self, t, p, a, node_p, edge_q, bvol, vol):
+    def append(self, t, p, a, node_p, edge_q, bvol, vol, valves=None):
+        valves = np.zeros((self.n_valves, 3)) if valves is None else np.asarray(valves, float)
+        self.valve_c.append(valves)
         self.t.append(float(t))
         if self.store_fields:
             self.p.append(np.array(p, dtype=float))
@@ -365,6 +402,8 @@ class Recorder:
             k = len(self.t)
             items = [("t", t), ("nodes/pressure", node_p), ("edges/flow", edge_q),
                      ("boundary/volume", bvol), ("volume", vol)]
+            if self.n_valves:
+                items.append(("valves/centre", valves))
             if self.store_fields:
                 items += [("fields/pressure", p), ("fields/area", a)]
             for name, val in items:
@@ -391,7 +430,8 @@ class Recorder:
             bvol=stack(self.bvol, (len(m["boundaries"]),)),
             vol=np.array(self.vol, dtype=float),
             events=events if events is not None else EventTable(),
-            stats=stats or {}, status=status, extra=extra or {})
+            stats=stats or {}, status=status, extra=extra or {},
+            valve_c=np.array(self.valve_c, dtype=float).reshape(n, self.n_valves, 3))
 
     def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
         res = self.result(status, events, stats, extra)
@@ -422,6 +462,13 @@ class Recorder:
             self._h5.flush()
             self._h5.close()
             self._h5 = None
+
+
+def _suggest(name, names):
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(n) for n in names], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _jsonable(x):
@@ -459,6 +506,8 @@ def load(path) -> Result:
         n = f["t"].shape[0]
         # datasets are resized one after the other: keep the prefix all of them hold
         names = ["t", "nodes/pressure", "edges/flow", "boundary/volume", "volume"]
+        if "valves/centre" in f:
+            names.append("valves/centre")
         has_fields = "fields/pressure" in f
         if has_fields:
             names += ["fields/pressure", "fields/area"]
@@ -478,4 +527,6 @@ def load(path) -> Result:
                       a_cells=get("fields/area") if has_fields else None,
                       node_p=get("nodes/pressure"), edge_q=get("edges/flow"),
                       bvol=get("boundary/volume"), vol=get("volume"), events=events,
-                      stats=stats, status=status, extra=extra)
+                      stats=stats, status=status, extra=extra,
+                      valve_c=get("valves/centre") if "valves/centre" in f else
+                      np.zeros((n, 0, 3)))

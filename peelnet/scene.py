@@ -160,15 +160,21 @@ def _safe_eval(expr: str, env: dict):
             return _OPS[type(node.op)](ev(node.operand))
         if isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _CMP:
             return _CMP[type(node.ops[0])](ev(node.left), ev(node.comparators[0]))
+        if isinstance(node, ast.IfExp):
+            return ev(node.body) if ev(node.test) else ev(node.orelse)
+        if isinstance(node, ast.BoolOp):
+            vals = [ev(v) for v in node.values]
+            return all(vals) if isinstance(node.op, ast.And) else any(vals)
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and \
-                node.func.id in ("min", "max", "abs", "int", "float") and not node.keywords:
-            return {"min": min, "max": max, "abs": abs, "int": int, "float": float}[
-                node.func.id](*[ev(a) for a in node.args])
+                node.func.id in _FUNCS and not node.keywords:
+            return _FUNCS[node.func.id](*[ev(a) for a in node.args])
         raise ValueError(f"unsupported expression {ast.unparse(node)!r}")
 
     return ev(ast.parse(expr, mode="eval"))
 
 
+_FUNCS = {"min": min, "max": max, "abs": abs, "int": int, "float": float, "str": str,
+          "round": round}
 _TEMPLATE = re.compile(r"\{([^{}]+)\}")
 
 

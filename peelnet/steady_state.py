@@ -78,7 +78,7 @@ class SteadySolution:
         L = d["length"]
         z = np.linspace(0.0, L, 201) if z is None else np.asarray(z, dtype=float)
         if self._profiles and edge in self._profiles:
-            zc, pc = self._profiles[edge]
+            zc, pc = self._profiles[edge][:2]
             return np.interp(z, zc, pc)
         u, v = net.ends(edge)
         law = net.law(edge)
@@ -90,7 +90,21 @@ class SteadySolution:
 
     def gap(self, edge: str, z=None):
         """Gap width (m) along channel ``edge`` at positions ``z``."""
+        if self._profiles and edge in self._profiles:
+            from .gap import gap_from_area
+
+            zc, _, A = self._profiles[edge]
+            L = self.network.edge(edge)["length"]
+            z = np.linspace(0.0, L, 201) if z is None else np.asarray(z, dtype=float)
+            return gap_from_area(np.interp(z, zc, A), self.network.edge(edge)["radius"])
         return self.network.law(edge).gap(self.profile(edge, z))
+
+    def cell_pressures(self, edge: str):
+        """``(z, p)`` of the finite-volume steady state of a channel with valves."""
+        if not (self._profiles and edge in self._profiles):
+            raise NetworkError(f"channel {edge!r} has no valve: its profile is exact, see "
+                               f"profile()")
+        return self._profiles[edge][0], self._profiles[edge][1]
 
     def volume(self) -> float:
         """Fluid volume stored in all channel gaps (m^3), by quadrature of the profiles."""
@@ -117,7 +131,7 @@ def _channel_fluxes(pu, pv, U0, alpha, Uc, Jc, Ic, kc, thin, L, q, du, dv, scale
 class _Edges:
     """Vectorised steady fluxes of all edges of a network."""
 
-    def __init__(self, net):
+    def __init__(self, net, cells=64):
         self.net = net
         self.names = net.edges
         self.nodes = net.nodes
@@ -129,7 +143,7 @@ class _Edges:
         if net.valves:
             from .valves import steady_columns
 
-            self.columns = steady_columns(net)
+            self.columns = steady_columns(net, cells)
         self.ch = np.array([k for k, e in enumerate(self.names)
                             if kinds[k] == "channel" and e not in self.columns], dtype=np.int64)
         self.mf = np.array([k for k in range(len(self.names)) if kinds[k] == "manifold"],
@@ -199,22 +213,24 @@ class _Edges:
 
 
 def steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
-           initial: dict | None = None) -> SteadySolution:
+           initial: dict | None = None, cells=64) -> SteadySolution:
     """Steady state of ``net`` with its boundary values at time ``t`` (see :func:`_steady`).
 
     When Newton fails from a given ``initial`` guess, the solve is repeated from the
-    default (secant-linear) start before an error is raised.
+    default (secant-linear) start before an error is raised. ``cells`` discretises the
+    channels that carry valves (their steady state is that of the finite-volume column,
+    as in a run with the same cells); uniform channels are exact.
     """
     if initial is None:
-        return _steady(net, t, tol=tol, max_iter=max_iter, initial=None)
+        return _steady(net, t, tol=tol, max_iter=max_iter, initial=None, cells=cells)
     try:
-        return _steady(net, t, tol=tol, max_iter=max_iter, initial=initial)
+        return _steady(net, t, tol=tol, max_iter=max_iter, initial=initial, cells=cells)
     except SolverError:
-        return _steady(net, t, tol=tol, max_iter=max_iter, initial=None)
+        return _steady(net, t, tol=tol, max_iter=max_iter, initial=None, cells=cells)
 
 
 def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
-            initial: dict | None = None) -> SteadySolution:
+            initial: dict | None = None, cells=64) -> SteadySolution:
     """Steady state of ``net`` with its boundary values at time ``t``.
 
     The state is the free node pressures *and* every edge flow. Each Newton step is
@@ -248,7 +264,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
         Newton did not converge (the message gives the worst node or edge).
     """
     net.validate()
-    E = _Edges(net)
+    E = _Edges(net, cells)
     edges, nodes, idx, eu, ev = E.names, E.nodes, E.idx, E.u, E.v
     g = net.graph
     nn = len(nodes)

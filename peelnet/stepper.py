@@ -35,7 +35,7 @@ import numpy as np
 from ._jit import jit
 from .gap import law_eval
 from .kernels import assemble, assemble_step, schedule_value
-from .linalg import factor, solve
+from .linalg import back_substitute, factor, solve, solve_nodes
 
 # ---- option slots (fo: float options, io: int options) ---------------------------------
 RTOL, ATOL, DT_MAX, DT_MIN, SAFETY, FAC_MAX, FAC_MIN, KAPPA, MASS_TOL, FLUSH, H_RESTART, \
@@ -77,7 +77,14 @@ Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir"
                              "bp_jump"])
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
 Mon = namedtuple("Mon", ["ch_off", "z_end", "w_first", "w_last", "cell_z", "k_s", "k_e",
-                         "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem"])
+                         "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
+                         # valves: centre cell, control slot, squeeze, law constants, floor,
+                         # closure thresholds (closed at >= v_close, open again at <= v_open)
+                         "v_cell", "v_ctrl", "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul",
+                         "v_close", "v_open", "v_state", "v_prev"])
+
+#: event kinds written by the monitor
+EV_FRONT_FROM_START, EV_FRONT_FROM_END, EV_VALVE_CLOSED, EV_VALVE_OPENED = range(4)
 
 
 def make_work(system, n_fun_vals: int) -> Work:
@@ -184,12 +191,16 @@ def _kirchhoff_update(K, y, dx):
         for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
             f = K.node_face[k]
             lf = K.face_law[f]
+            if K.law_Ul[lf] > 0.0:
+                continue            # valve laws: no plain potential to invert
             r = law_eval(p, 0.0, K.law_U0[lf], K.law_alpha[lf], 0.0, K.law_Uc[lf],
                          K.law_Jc[lf], K.law_Ic[lf], K.law_thin[lf])
             g = K.law_k[lf] * r[3] / K.face_d[f]
             if g > best:
                 best = g
                 l = lf
+        if l < 0:
+            continue
         r = law_eval(p, 0.0, K.law_U0[l], K.law_alpha[l], 0.0, K.law_Uc[l], K.law_Jc[l],
                      K.law_Ic[l], K.law_thin[l])
         target = r[4] + r[3] * K.law_alpha[l] * dx[i]
@@ -265,9 +276,10 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
                 return 1
         for i in range(n_p):
             Wk.R[i] = -Wk.R[i]
-        solve(LP, LW, Wk.Jd, Wk.R, Wk.dx)
+        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx)
+        _kirchhoff_update(K, y, Wk.dx)          # before the cells follow the nodes
+        back_substitute(LP, LW, Wk.dx)
         ist[NEWTON] += 1
-        _kirchhoff_update(K, y, Wk.dx)
         for i in range(n_p):
             yi = y[i] + Wk.dx[i]
             if abs(yi) < flush:
@@ -405,6 +417,44 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
             Mo.f_s[c] = max(f, 0.0)
         else:
             Mo.f_e[c] = max(f, 0.0)
+    # valves: closure of the most squeezed cell, with hysteresis
+    for v in range(Mo.v_cell.size):
+        c = valve_closure(P[Mo.v_cell[v]], P[Mo.v_ctrl[v]], Mo.v_U0[v], Mo.v_alpha[v],
+                          Mo.v_beta[v], Mo.v_Uc[v], Mo.v_Ul[v])
+        st_ = Mo.v_state[v]
+        thr = Mo.v_close[v] if st_ == 0 else Mo.v_open[v]
+        flip = (st_ == 0 and c >= thr) or (st_ == 1 and c <= thr)
+        if flip:
+            c0 = Mo.v_prev[v]
+            tt = t1
+            if c != c0:
+                tt = t0 + (t1 - t0) * (thr - c0) / (c - c0)
+                tt = min(max(tt, t0), t1)
+            m = ist[NEV]
+            if m < Mo.ev_t.size:
+                Mo.ev_t[m] = tt
+                Mo.ev_kind[m] = EV_VALVE_CLOSED if st_ == 0 else EV_VALVE_OPENED
+                Mo.ev_elem[m] = v
+                ist[NEV] = m + 1
+            Mo.v_state[v] = 1 - st_
+        Mo.v_prev[v] = c
+
+
+@jit
+def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
+    """Closure of a valve cell: ``(u_open - u) / (u_open - Ul)`` in [0, 1], with ``u`` the
+    stored (floored) area and ``u_open = U0 + alpha p`` the area without the squeeze."""
+    X = U0 + alpha * p - beta * pc
+    if X >= Uc:
+        u = X
+    else:
+        D = Uc - Ul
+        u = Ul + D * D / (2.0 * D - (X - Ul))
+    uo = U0 + alpha * p
+    if uo <= Ul:
+        return 0.0
+    c = (uo - u) / (uo - Ul)
+    return min(max(c, 0.0), 1.0)
 
 
 # ---------------------------------------------------------------------------------------
@@ -581,7 +631,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
         if fo[FIXED] > 0.0:
             hn = fo[FIXED]
         st[H] = hn
-        if io[N_CH_MON] > 0:
+        if io[N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
                 Wk.P[i] = Y[0, i]
             _monitor(Mo, Wk.P, fo, io, Tn[1], t_new, ist)

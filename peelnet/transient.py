@@ -97,6 +97,20 @@ class Options:
         return self
 
 
+def _valve_monitor(system):
+    vals = system.extra.get("valves", [])
+    K = system.kern
+    arr = lambda key, dt=float: np.array([v[key] for v in vals], dtype=dt)  # noqa: E731
+    laws = [v["law"] for v in vals]
+    return dict(v_cell=arr("cell", np.int64), v_ctrl=arr("ctrl", np.int64), v_beta=arr("beta"),
+                v_U0=np.array([K.law_U0[l] for l in laws], dtype=float),
+                v_alpha=np.array([K.law_alpha[l] for l in laws], dtype=float),
+                v_Uc=np.array([K.law_Uc[l] for l in laws], dtype=float),
+                v_Ul=np.array([K.law_Ul[l] for l in laws], dtype=float),
+                v_close=arr("closed_at"), v_open=arr("opened_at"),
+                v_state=np.zeros(len(vals), np.int64), v_prev=np.zeros(len(vals)))
+
+
 class Stepper:
     """Drives :func:`peelnet.stepper.advance` on one :class:`System`.
 
@@ -139,9 +153,11 @@ class Stepper:
             w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
             cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
             f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
-            done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(max(16, 4 * n_ch)),
-            ev_kind=np.zeros(max(16, 4 * n_ch), np.int64),
-            ev_elem=np.zeros(max(16, 4 * n_ch), np.int64))
+            done_e=np.zeros(n_ch, np.int64),
+            ev_t=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves))),
+            ev_kind=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves)), np.int64),
+            ev_elem=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves)), np.int64),
+            **_valve_monitor(sysm))
         o = self.options
         rtol = float(o.rtol)
         atol = float(o.atol) if o.atol is not None else rtol * p_scale
@@ -208,6 +224,12 @@ class Stepper:
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
         pwet = self.fo[S.P_WET]
         M = self.mon
+        P0 = W.P
+        for k in range(M.v_cell.size):
+            c = S.valve_closure(P0[M.v_cell[k]], P0[M.v_ctrl[k]], M.v_U0[k], M.v_alpha[k],
+                                M.v_beta[k], M.v_Uc[k], M.v_Ul[k])
+            M.v_prev[k] = c
+            M.v_state[k] = 1 if c >= M.v_close[k] else 0
         for c in range(len(sysm.channels)):
             o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
             wet = y0[o:e] > pwet
@@ -295,8 +317,14 @@ class Stepper:
 
     def events(self) -> EventTable:
         sysm = self.system
+        valves = sysm.extra.get("valves", [])
         rows = []
         for t, kind, c in self.events_raw:
+            if kind in (S.EV_VALVE_CLOSED, S.EV_VALVE_OPENED):
+                v = valves[c]
+                rows.append((t, "valve_closed" if kind == S.EV_VALVE_CLOSED else
+                             "valve_opened", v["name"], v["control"]))
+                continue
             ch = sysm.channels[c]
             u, v = sysm.network.ends(ch)
             rows.append((t, "front_reached", v if kind == 0 else u, ch))
@@ -312,7 +340,7 @@ class Stepper:
         return f"node {sysm.free_nodes[i - sysm.n_cells]!r}"
 
 
-def initial_state(system: System, initial, t0: float = 0.0) -> np.ndarray:
+def initial_state(system: System, initial, t0: float = 0.0, cells=64) -> np.ndarray:
     """Pressure unknowns for ``initial`` = "dry", "steady" or an array."""
     if isinstance(initial, str):
         if initial == "dry":
@@ -353,9 +381,14 @@ def result_meta(system: System, stored: list, p_wet: float) -> dict:
              for k, n in enumerate(net.nodes)}
     edges = {e: dict(index=k, kind=net.edge(e)["kind"], u=net.ends(e)[0], v=net.ends(e)[1])
              for k, e in enumerate(net.edges)}
+    valves = {v["name"]: {k: v[k] for k in ("channel", "local_cell", "chi", "coupling",
+                                             "control", "A0", "a", "A_leak", "A_contact")}
+              for v in system.extra.get("valves", [])}
+    for k, name in enumerate(valves):
+        valves[name]["index"] = k
     return dict(channels=channels, nodes=nodes, edges=edges, boundaries=system.boundaries,
                 z=system.z, w=system.w, p_wet=p_wet, n_stored_cells=off,
-                viscosity=net.viscosity)
+                viscosity=net.viscosity, valves=valves)
 
 
 class _Snapshot:
@@ -379,6 +412,9 @@ class _Snapshot:
              for c, ch in enumerate(system.channels) if ch in stored] or [np.zeros(0, int)])
         self.fq = np.zeros(system.n_faces)
         self.A = np.zeros(system.n_cells)
+        vals = system.extra.get("valves", [])
+        self.v_cell = np.array([v["cell"] for v in vals], dtype=np.int64)
+        self.v_ctrl = np.array([v["ctrl"] for v in vals], dtype=np.int64)
 
     def __call__(self, P):
         s = self.s
@@ -389,7 +425,9 @@ class _Snapshot:
         q[m0, 0] = self.fq[self.first[m0]]
         q[m1, 1] = self.fq[self.last[m1]]
         vol = float(np.dot(self.A, s.w))
-        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, vol)
+        valves = np.stack([P[self.v_cell], self.A[self.v_cell], P[self.v_ctrl]], axis=1) \
+            if self.v_cell.size else np.zeros((0, 3))
+        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, vol, valves)
 
 
 def _default_save_times(t0, t_end, n=101):
@@ -458,7 +496,7 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
 
     t_setup0 = _time.perf_counter()
     system = discretise(net, cells)
-    y0 = initial_state(system, initial)
+    y0 = initial_state(system, initial, cells=cells)
     p_scale = max(net.pressure_scale(), float(np.max(np.abs(y0), initial=0.0)))
     if system.flows:
         try:
@@ -498,8 +536,8 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
 
     def record(t):
         P = stp.pressures_ext(stp.y, t)
-        p, a, nodep, q, vol = snap(P)
-        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol)
+        p, a, nodep, q, vol, valves = snap(P)
+        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol, valves)
 
     record(0.0)
     bar = None

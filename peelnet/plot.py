@@ -4,7 +4,8 @@
 * :func:`plot_fronts`    -- front position versus time with the fitted sqrt(t) law;
 * :func:`plot_boundary_flows` -- flow through every boundary node versus time;
 * :func:`plot_network`   -- the network at one time, channels coloured by gap;
-* :func:`animate_network` -- the same as an animated GIF;
+* :func:`animate_network` -- the same as an animated GIF (valves drawn open or closed);
+* :func:`plot_valves`    -- valved channels' flows and valve closures, closing times marked;
 * :func:`make_all`       -- everything above into a folder.
 
 matplotlib is imported on first use with the non-interactive Agg backend.
@@ -193,6 +194,7 @@ def _draw_network(ax, res, k, layout, norm, cmap):
     lc = LineCollection(segs, cmap=cmap, norm=norm, linewidths=2.5, zorder=2)
     lc.set_array(np.array(vals))
     ax.add_collection(lc)
+    _draw_valves(ax, res, k, layout)
     xy = np.array([layout[n] for n in res.meta["nodes"]], float)
     kinds = [d["kind"] for d in res.meta["nodes"].values()]
     colors = {"inlet": "tab:red", "outlet": "tab:blue", "junction": "k"}
@@ -202,6 +204,52 @@ def _draw_network(ax, res, k, layout, norm, cmap):
     ax.set_xticks([])
     ax.set_yticks([])
     return lc
+
+
+def _draw_valves(ax, res, k, layout):
+    """Valves as rings on their channels: filled when closed (closure >= 0.99)."""
+    from .valves import CLOSED_AT
+
+    for name, v in res.meta.get("valves", {}).items():
+        d = res.meta["edges"][v["channel"]]
+        a, b = np.array(layout[d["u"]], float), np.array(layout[d["v"]], float)
+        L = res.meta["channels"][v["channel"]]["length"]
+        o = res.meta["channels"][v["channel"]]["offset"]
+        s = res.meta["z"][o + v["local_cell"]] / L
+        xy = a + s * (b - a)
+        closed = res.closure(name)[k] >= CLOSED_AT
+        ax.scatter([xy[0]], [xy[1]], s=70, marker="o", zorder=4, linewidths=1.5,
+                   edgecolors="tab:red", facecolors="tab:red" if closed else "white")
+
+
+def plot_valves(res, path):
+    """Flow through each valved channel and each valve's closure versus time, with the
+    closing (and reopening) times marked."""
+    plt = _plt()
+    valves = res.valves
+    if not valves:
+        return None
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for name in valves:
+        ch = res.meta["valves"][name]["channel"]
+        line, = ax1.plot(res.t, res.flow(ch, "start") * 1e9 * 60, label=f"{ch} ({name})")
+        ax2.plot(res.t, res.closure(name), color=line.get_color(), label=name)
+        for ev in res.events.where(element=name):
+            style = "--" if ev.kind == "valve_closed" else ":"
+            for ax in (ax1, ax2):
+                ax.axvline(ev.time, color=line.get_color(), ls=style, lw=0.8)
+    ax1.set_ylabel("flow (uL/min)")
+    ax2.set_ylabel("closure")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylim(-0.02, 1.02)
+    ax1.legend(fontsize=7, ncol=2)
+    ax1.set_title("valved channels (dashed: closed, dotted: reopened)", fontsize=9)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _figsize(layout, width=8.0):
@@ -277,7 +325,8 @@ def make_all(res, outdir, gif=True, which=True) -> list:
     """Write the standard pictures of ``res`` into ``outdir``; returns the paths."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    names = {"profiles", "fronts", "flows", "network"} if which is True else set(which or [])
+    names = {"profiles", "fronts", "flows", "network", "valves"} if which is True else \
+        set(which or [])
     files = []
     if "profiles" in names and _stored(res):
         files.append(plot_profiles(res, outdir / "profiles.png"))
@@ -287,6 +336,8 @@ def make_all(res, outdir, gif=True, which=True) -> list:
         files.append(plot_boundary_flows(res, outdir / "boundary_flows.png"))
     if "network" in names and _stored(res):
         files.append(plot_network(res, outdir / "network.png"))
+    if res.valves and ("valves" in names or which is True):
+        files.append(plot_valves(res, outdir / "valves.png"))
     if gif and _stored(res) and res.t.size > 2:
         files.append(animate_network(res, outdir / "network.gif"))
     for extra in res.extra.get("plots", []):

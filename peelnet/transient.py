@@ -348,11 +348,14 @@ def initial_state(system: System, initial, t0: float = 0.0, cells=64) -> np.ndar
         if initial == "steady":
             from .steady_state import steady
 
-            sol = steady(system.network, t0)
+            sol = steady(system.network, t0, cells=cells)
             y = np.zeros(system.n_p)
             for c, ch in enumerate(system.channels):
                 sl = system.cells_of(ch)
-                y[sl] = sol.profile(ch, system.z[sl])
+                if sol._profiles and ch in sol._profiles:
+                    y[sl] = sol._profiles[ch][1]      # the column's own cells (valves)
+                else:
+                    y[sl] = sol.profile(ch, system.z[sl])
             for j, n in enumerate(system.free_nodes):
                 y[system.n_cells + j] = sol.pressure(n)
             return y

@@ -433,7 +433,9 @@ def fit_valve(valve_pressures, flows, *, line_pressure, length, radius, complian
     centre) to a measured flow-versus-valve-pressure curve at a fixed line pressure.
 
     Least squares on ``log(flow)`` (flows span decades as the valve closes) with the
-    steady model of one channel ``inlet -> channel with the valve -> outlet``.
+    steady model of one channel ``inlet -> channel with the valve -> outlet``, started
+    from ``coupling0`` and from the data's own estimate (the valve shuts near
+    ``p_line / coupling``); the better fit is kept.
 
     Returns
     -------
@@ -473,10 +475,25 @@ def fit_valve(valve_pressures, flows, *, line_pressure, length, radius, complian
     def resid(params):
         return np.log(model(params, pcs)) - np.log(qs)
 
-    x0 = [coupling0] + ([w0] if fit_width else [])
     lb = [1e-6] + ([1e-3] if fit_width else [])
     ub = [1e3] + ([1.0] if fit_width else [])
-    sol = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", xtol=1e-12, ftol=1e-12)
+    # starts: the given coupling, and the data's own estimate -- the valve shuts near
+    # p_c = p_line / coupling, so the pressure where the flow is down to 1% gives one
+    starts = [coupling0]
+    low = np.flatnonzero(qs <= 1e-2 * qs.max())
+    if low.size and pcs[low[0]] > 0:
+        starts.append(float(line_pressure - outlet_pressure) / pcs[low[0]])
+    else:
+        half = np.flatnonzero(qs <= 0.5 * qs.max())
+        if half.size and pcs[half[0]] > 0:
+            starts.append(0.5 * float(line_pressure - outlet_pressure) / pcs[half[0]])
+    sol = None
+    for c0 in starts:
+        x0 = [min(max(c0, lb[0] * 10), ub[0] / 10)] + ([w0] if fit_width else [])
+        trial = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", xtol=1e-12,
+                              ftol=1e-12)
+        if sol is None or trial.cost < sol.cost:
+            sol = trial
     J = sol.jac
     dof = max(pcs.size - len(x0), 1)
     s2 = float(np.sum(sol.fun ** 2) / dof)

@@ -46,6 +46,11 @@ Kern = namedtuple("Kern", [
     # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), and
     # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
     "node_law", "node_face_off", "node_face",
+    # channel structure for the active set: cell offsets, first face, whether the start /
+    # end has a node face, channels that stay fully active (valves, pre-wet), the P slots
+    # of the end nodes (-1: sealed) and their free-node index (-1: prescribed or sealed)
+    "ch_off", "ch_face0", "ch_hasu", "ch_hasv", "ch_fixed", "ch_uslot", "ch_vslot",
+    "ch_ujn", "ch_vjn", "lin_faces", "node_lin", "cell_Vdry",
 ])
 
 
@@ -364,6 +369,32 @@ def discretise(net, cells=64) -> System:
     node_face_off[1:] = np.cumsum([len(x) for x in nf_lists])
     node_face = np.array([f for x in nf_lists for f in x], dtype=np.int64)
 
+    # ---- channel structure (active set) ---------------------------------------------
+    n_ch = len(chans)
+    ch_face0 = np.array([edge_faces[ch][0] for ch in chans], dtype=np.int64)
+    ch_hasu = np.array([0 if net.ends(ch)[0] in sealed else 1 for ch in chans], dtype=np.int64)
+    ch_hasv = np.array([0 if net.ends(ch)[1] in sealed else 1 for ch in chans], dtype=np.int64)
+    valved = {v["channel"] for v in net.valves.values()}
+    ch_fixed = np.array([1 if (ch in valved or laws[c].U0 >= laws[c].Uc) else 0
+                         for c, ch in enumerate(chans)], dtype=np.int64)
+
+    def end_slot(ch, end):
+        n = net.ends(ch)[end]
+        return -1 if n in sealed else node_slot[n]
+
+    ch_uslot = np.array([end_slot(ch, 0) for ch in chans], dtype=np.int64)
+    ch_vslot = np.array([end_slot(ch, 1) for ch in chans], dtype=np.int64)
+    jn = lambda sl: sl - n_cells if n_cells <= sl < n_p else -1  # noqa: E731
+    ch_ujn = np.array([jn(x) for x in ch_uslot], dtype=np.int64)
+    ch_vjn = np.array([jn(x) for x in ch_vslot], dtype=np.int64)
+    lin_faces = np.array([f for f in range(n_faces) if flaw[f] < 0], dtype=np.int64)
+    node_lin = has_linear.astype(np.int64)
+    # the kernel's own arithmetic, (w pir2) u, so a cell leaving the active set keeps
+    # exactly the volume it had
+    u_dry = np.array([float(l._eval(np.array([0.0]))[0][0]) for l in laws], dtype=float)
+    pir2 = np.array([l.pir2 for l in laws], dtype=float)
+    cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
+
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
         law_U0=lawc[:, 0].copy(), law_alpha=lawc[:, 1].copy(), law_Uc=lawc[:, 2].copy(),
@@ -377,6 +408,10 @@ def discretise(net, cells=64) -> System:
         face_bL=face_bL, face_bR=face_bR, src_row=src_row,
         cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
         node_face_off=node_face_off, node_face=node_face,
+        ch_off=np.asarray(cell_offset, dtype=np.int64), ch_face0=ch_face0, ch_hasu=ch_hasu,
+        ch_hasv=ch_hasv, ch_fixed=ch_fixed, ch_uslot=ch_uslot, ch_vslot=ch_vslot,
+        ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,
+        cell_Vdry=cell_Vdry,
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,

@@ -153,8 +153,10 @@ def law_eval(p, pc, U0, alpha, beta, Uc, Jc, Ic, thin):
     return u, alpha * fp, -beta * fp, u * u * u * ph, Uc * Uc * u * u * pj
 
 
-#: Terms of the leak-floor series G(Ul + w) = sum_k c_k w^k kept by the kernels.
-N_LEAK = 16
+#: Terms of the leak-floor series G(Ul + w) = sum_k c_k w^k kept by the kernels (passed
+#: as scalars: an array argument in the hot path costs ~300 ns a call). Good to w^8 <
+#: 3e-14 relative for the largest leak gap allowed (Ul <= 0.02).
+N_LEAK = 8
 
 
 def leak_coefficients(Ul, thin=False):
@@ -188,12 +190,14 @@ def leak_P(c, x):
 
 
 @jit
-def law_eval_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, l, PD):
+def law_eval_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, c0, c1, c2, c3, c4, c5, c6,
+                  c7, PD):
     """Gap law with a leak floor: below the transition ``Uc = Ul + D`` the stored area is
     ``u = Ul + D^2 / (2 D - (X - Ul))`` (C1 at ``Uc``, tending to the leak area ``Ul``
     however hard the gap is squeezed). ``J`` has its reference at ``Uc`` and, below, the
-    exact integral of the series ``G(Ul + w) = sum c_k w^k`` (row ``l`` of ``fc``):
-    ``J = Jc - D^2 [c0 (1/w - 1/D) + c1 ln(D/w) + P(D) - P(w)]``.
+    exact integral of the series ``G(Ul + w) = sum c_k w^k``:
+    ``J = Jc - D^2 [c0 (1/w - 1/D) + c1 ln(D/w) + P(D) - P(w)]``,
+    ``P(x) = sum_{k>=2} c_k x^(k-1)/(k-1)``, ``PD = P(D)``.
     """
     X = U0 + alpha * p - beta * pc
     if X >= Uc:
@@ -206,14 +210,10 @@ def law_eval_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, l, PD):
     w = D * D / (2.0 * D - (X - Ul))
     u = Ul + w
     fp = (w / D) * (w / D)
-    g = 0.0
-    for k in range(N_LEAK - 1, -1, -1):
-        g = g * w + fc[l, k]
-    P = 0.0
-    for k in range(N_LEAK - 1, 1, -1):
-        P = P * w + fc[l, k] / (k - 1)
-    P *= w
-    F = fc[l, 0] * (1.0 / w - 1.0 / D) + fc[l, 1] * math.log(D / w) + PD - P
+    g = c0 + w * (c1 + w * (c2 + w * (c3 + w * (c4 + w * (c5 + w * (c6 + w * c7))))))
+    P = w * (c2 + w * (c3 / 2.0 + w * (c4 / 3.0 + w * (c5 / 4.0 + w * (c6 / 5.0
+                                                                     + w * c7 / 6.0)))))
+    F = c0 * (1.0 / w - 1.0 / D) + c1 * math.log(D / w) + PD - P
     return u, alpha * fp, -beta * fp, g, Jc - D * D * F
 
 
@@ -341,7 +341,9 @@ def _vec_law(p, pc, U0, alpha, beta, Uc, Jc, Ic, thin, u, dudp, g, J):
 @jit
 def _vec_law_leak(p, pc, U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, PD, u, dudp, g, J):
     for i in range(p.size):
-        r = law_eval_leak(p[i], pc[i], U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc, 0, PD)
+        r = law_eval_leak(p[i], pc[i], U0, alpha, beta, Uc, Ul, Jc, Ic, thin, fc[0, 0],
+                          fc[0, 1], fc[0, 2], fc[0, 3], fc[0, 4], fc[0, 5], fc[0, 6], fc[0, 7],
+                          PD)
         u[i] = r[0]
         dudp[i] = r[1]
         g[i] = r[3]

@@ -27,8 +27,10 @@ __all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value"]
 def law_at(K, l, p, pc, beta):
     """The law of index ``l`` (with its leak floor when it has one)."""
     if K.law_Ul[l] > 0.0:
+        c = K.law_fc
         return law_eval_leak(p, pc, K.law_U0[l], K.law_alpha[l], beta, K.law_Uc[l],
-                             K.law_Ul[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l], K.law_fc, l,
+                             K.law_Ul[l], K.law_Jc[l], K.law_Ic[l], K.law_thin[l], c[l, 0],
+                             c[l, 1], c[l, 2], c[l, 3], c[l, 4], c[l, 5], c[l, 6], c[l, 7],
                              K.law_PD[l])
     return law_eval(p, pc, K.law_U0[l], K.law_alpha[l], beta, K.law_Uc[l], K.law_Jc[l],
                     K.law_Ic[l], K.law_thin[l])
@@ -263,37 +265,54 @@ def assemble_ref(K, P, q, nnz):
 
 
 @jit
-def assemble_step(K, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
-    """Residual and Jacobian of one implicit step, fused (the stepper's hot kernel).
+def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
+    """Residual and Jacobian of one implicit step over the active set, fused (the
+    stepper's hot kernel).
 
     ``R = V(y) - Vhist - hb F(y)`` for cells, ``R = -hb F(y)`` for nodes, and, when
-    ``want_jac``, ``Jd = dV/dy - hb dF/dy`` in the CSR data layout. Equals the
-    combination of :func:`assemble`'s outputs (tested), in one pass.
+    ``want_jac``, ``Jd = dV/dy - hb dF/dy`` in the CSR data layout. Only the cells
+    ``A.lo[c] <= i < A.hi[c]`` of each channel take part (with the full ranges this is
+    the combination of :func:`assemble`'s outputs, tested); a face between an active
+    and an inactive cell is sealed, and an inactive (dry, zero-pressure) cell keeps its
+    dry volume.
     """
     n_p = K.n_p
-    nc = K.n_cells
     for i in range(n_p):
         R[i] = 0.0
     bflux[:] = 0.0
     if want_jac:
         Jd[:] = 0.0
-    for i in range(nc):
-        l = K.cell_law[i]
-        c = K.cell_ctrl[i]
-        pc = P[c] if c >= 0 else 0.0
-        u, dudp, dudpc, g, J = law_at(K, l, P[i], pc, K.cell_beta[i])
-        cG[i] = g
-        cJ[i] = J
-        wa = K.cell_w[i] * K.law_pir2[l]
-        v = wa * u
-        V[i] = v
-        R[i] = v - Vhist[i]
-        if want_jac:
-            Jd[K.cell_pos[i, 0]] += wa * dudp
-            if K.cell_pos[i, 1] >= 0:
-                Jd[K.cell_pos[i, 1]] += wa * dudpc
+    n_ch = K.ch_off.size - 1
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        n = K.ch_off[ch + 1] - o
+        lo = A.lo[ch]
+        hi = A.hi[ch]
+        for i in range(o, o + lo):
+            V[i] = K.cell_Vdry[i]
+        for i in range(o + hi, o + n):
+            V[i] = K.cell_Vdry[i]
+        for i in range(o + lo, o + hi):
+            l = K.cell_law[i]
+            c = K.cell_ctrl[i]
+            pc = P[c] if c >= 0 else 0.0
+            u, dudp, dudpc, g, J = law_at(K, l, P[i], pc, K.cell_beta[i])
+            cG[i] = g
+            cJ[i] = J
+            wa = K.cell_w[i] * K.law_pir2[l]
+            v = wa * u
+            V[i] = v
+            R[i] = v - Vhist[i]
+            if want_jac:
+                Jd[K.cell_pos[i, 0]] += wa * dudp
+                if K.cell_pos[i, 1] >= 0:
+                    Jd[K.cell_pos[i, 1]] += wa * dudpc
+    # faces of the active set (its list is kept by the stepper: the boundary faces of
+    # the set are left out, i.e. sealed). The face body is written out here on purpose:
+    # numba's inline="always" of a helper taking K made it ~25x slower.
     fp = K.face_pos
-    for f in range(K.face_L.size):
+    for kf in range(A.nf[0]):
+        f = A.faces[kf]
         L = K.face_L[f]
         Rr = K.face_R[f]
         l = K.face_law[f]

@@ -27,7 +27,22 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from ._jit import jit
 
-__all__ = ["Plan", "make_plan", "factor", "solve", "solve_ref", "LinWork", "make_work"]
+__all__ = ["Plan", "make_plan", "factor", "solve", "solve_ref", "LinWork", "make_work", "Act",
+           "full_active"]
+
+#: The active set: per channel the cell range ``lo <= i < hi`` (local indices) that
+#: takes part in the Newton system, and per free node whether it does.
+Act = namedtuple("Act", ["lo", "hi", "node_on", "faces", "nf"])
+
+
+def full_active(cell_offset, n_nodes, n_faces=None) -> "Act":
+    """An active set with every cell, node and face in it."""
+    n = np.diff(np.asarray(cell_offset, dtype=np.int64))
+    if n_faces is None:
+        raise ValueError("full_active needs n_faces")
+    return Act(lo=np.zeros(n.size, np.int64), hi=n.astype(np.int64).copy(),
+               node_on=np.ones(n_nodes, np.int64), faces=np.arange(n_faces, dtype=np.int64),
+               nf=np.array([n_faces], dtype=np.int64))
 
 OK = 0
 SINGULAR_CELL = 1
@@ -137,13 +152,16 @@ def _tri_solve(o, e, m, rd, Jd, pos_u, x):
 
 
 @jit
-def factor(P, W, Jd):
-    """Factor the Jacobian with data ``Jd``. Returns a status code (0 = ok)."""
+def factor(P, W, Jd, A):
+    """Factor the Jacobian with data ``Jd`` over the active set ``A``. Returns a status
+    code (0 = ok). Inactive cells are left out; an inactive node gets an identity row."""
     m, dd, X, AB, piv = W.m, W.dd, W.X, W.AB, W.piv
     n_ch = P.ch_off.size - 1
     for c in range(n_ch):
-        o = P.ch_off[c]
-        e = P.ch_off[c + 1]
+        if A.hi[c] <= A.lo[c]:
+            continue
+        o = P.ch_off[c] + A.lo[c]
+        e = P.ch_off[c] + A.hi[c]
         d = Jd[P.pos_d[o]]
         bad = not (d != 0.0 and np.isfinite(d))
         dd[o] = 1.0 / d
@@ -177,10 +195,19 @@ def factor(P, W, Jd):
     for e in range(P.C_row.size):
         i = P.C_cell[e]
         c = P.cell_ch[i]
+        loc = i - P.ch_off[c]
+        if loc < A.lo[c] or loc >= A.hi[c]:
+            continue                       # an inactive end cell: its face is sealed
         val = Jd[P.C_pos[e]]
         r = P.perm[P.C_row[e]]
         for k in range(P.ch_ncol[c]):
             AB[r, P.perm[P.ch_col[c, k]] - r + kl] -= val * X[i, k]
+    for j in range(n):
+        if A.node_on[j] == 0:
+            r = P.perm[j]
+            for q in range(AB.shape[1]):
+                AB[r, q] = 0.0
+            AB[r, kl] = 1.0
     # banded LU with partial pivoting (rows stored in their own frame, offset kl)
     for k in range(n):
         p = k
@@ -211,7 +238,7 @@ def factor(P, W, Jd):
 
 
 @jit
-def solve_nodes(P, W, Jd, b, x):
+def solve_nodes(P, W, Jd, b, x, A):
     """First half of :func:`solve`: ``x[:n_cells] = T^-1 b_cells`` and the node unknowns.
 
     The cells still lack their node coupling, which :func:`back_substitute` subtracts;
@@ -220,16 +247,21 @@ def solve_nodes(P, W, Jd, b, x):
     """
     n_ch = P.ch_off.size - 1
     nc = P.n_cells
-    for i in range(nc):
-        x[i] = b[i]
     for c in range(n_ch):
-        _tri_solve(P.ch_off[c], P.ch_off[c + 1], W.m, W.dd, Jd, P.pos_u, x)
+        o = P.ch_off[c]
+        e = P.ch_off[c + 1]
+        lo = o + A.lo[c]
+        hi = o + A.hi[c]
+        for i in range(o, e):
+            x[i] = b[i] if lo <= i < hi else 0.0
+        if hi > lo:
+            _tri_solve(lo, hi, W.m, W.dd, Jd, P.pos_u, x)
     n = P.n_nodes
     if n == 0:
         return
     rn = W.rn
     for j in range(n):
-        rn[P.perm[j]] = b[nc + j]
+        rn[P.perm[j]] = b[nc + j] if A.node_on[j] != 0 else 0.0
     for e in range(P.C_row.size):
         rn[P.perm[P.C_row[e]]] -= Jd[P.C_pos[e]] * x[P.C_cell[e]]
     kl = P.kl
@@ -253,24 +285,27 @@ def solve_nodes(P, W, Jd, b, x):
 
 
 @jit
-def back_substitute(P, W, x):
-    """Second half of :func:`solve`: ``x_cells -= X x_nodes``."""
+def back_substitute(P, W, x, A):
+    """Second half of :func:`solve`: ``x_cells -= X x_nodes`` (active cells)."""
     n_ch = P.ch_off.size - 1
     nc = P.n_cells
     if P.n_nodes == 0:
         return
     for c in range(n_ch):
+        lo = P.ch_off[c] + A.lo[c]
+        hi = P.ch_off[c] + A.hi[c]
         for k in range(P.ch_ncol[c]):
             xn = x[nc + P.ch_col[c, k]]
-            for i in range(P.ch_off[c], P.ch_off[c + 1]):
+            for i in range(lo, hi):
                 x[i] -= W.X[i, k] * xn
 
 
 @jit
-def solve(P, W, Jd, b, x):
-    """Solve ``J x = b`` with the factors in ``W`` (``b`` and ``x`` may not alias)."""
-    solve_nodes(P, W, Jd, b, x)
-    back_substitute(P, W, x)
+def solve(P, W, Jd, b, x, A):
+    """Solve ``J x = b`` over the active set with the factors in ``W`` (``b`` and ``x``
+    may not alias); inactive unknowns get 0."""
+    solve_nodes(P, W, Jd, b, x, A)
+    back_substitute(P, W, x, A)
 
 
 def solve_ref(indptr, indices, data, n_p, b):

@@ -41,15 +41,15 @@ from .linalg import back_substitute, factor, solve, solve_nodes
 RTOL, ATOL, DT_MAX, DT_MIN, SAFETY, FAC_MAX, FAC_MIN, KAPPA, MASS_TOL, FLUSH, H_RESTART, \
     P_WET, FIXED = range(13)
 N_FO = 13
-METHOD, MAXIT, REUSE, MAX_STEPS, N_CH_MON = range(5)
-N_IO = 5
+METHOD, MAXIT, REUSE, MAX_STEPS, N_CH_MON, ACTIVE, BUFFER = range(7)
+N_IO = 7
 
 # ---- state slots (st: floats, ist: ints) -----------------------------------------------
 T, H, H_KEEP, ATOL_EFF, PMAX, FUN_T, T_REQ, LAST_ERR, JAC_HB, LAST_DX = range(10)
 N_ST = 10
 NHIST, STEPS, REJECTED, NEWTON, NJAC, NFAC, NRES, NFAIL, JAC_VALID, NEV, ORDER, \
-    CALL_STEPS, FAIL_WHERE = range(13)
-N_IST = 13
+    CALL_STEPS, FAIL_WHERE, NBREACH, ACTIVE_CELLS = range(15)
+N_IST = 15
 
 # ---- status codes ----------------------------------------------------------------------
 DONE, NEED_BC, BUDGET, FAIL_STEP, FAIL_NONFINITE, EVENTS_FULL = range(6)
@@ -138,6 +138,209 @@ def _residual(K, Wk, hb, n_p):
 
 
 @jit
+def _touch(K, A, c, end, B):
+    """Make ``B`` cells at end ``end`` (0 start, 1 end) of channel ``c`` active; returns
+    whether anything changed."""
+    n = K.ch_off[c + 1] - K.ch_off[c]
+    if K.ch_fixed[c] == 1:
+        return False
+    lo = A.lo[c]
+    hi = A.hi[c]
+    empty = hi <= lo
+    if end == 0:
+        if empty:
+            A.lo[c] = 0
+            A.hi[c] = min(n, B)
+            return True
+        if lo != 0:
+            A.lo[c] = 0
+            return True
+        return False
+    if empty:
+        A.lo[c] = max(0, n - B)
+        A.hi[c] = n
+        return True
+    if hi != n:
+        A.hi[c] = n
+        return True
+    return False
+
+
+@jit
+def _nodes_follow(K, A, P, B):
+    """Node activity from the channels, and channel ends from the nodes, until settled.
+
+    A free node takes part when it is on a manifold, is a source, is under pressure, or
+    an active channel range reaches it. A node under pressure (or a source) makes the
+    ``B`` end cells of its channels active, since it can push fluid into them; a node at
+    zero pressure cannot, and leaves dry channels alone.
+    """
+    n_ch = K.ch_off.size - 1
+    nc = K.n_cells
+    for j in range(A.node_on.size):
+        on = K.node_lin[j] == 1 or P[nc + j] != 0.0
+        A.node_on[j] = 1 if on else 0
+    for k in range(K.src_row.size):
+        A.node_on[K.src_row[k] - nc] = 1
+    for _ in range(n_ch + 2):
+        changed = False
+        for c in range(n_ch):
+            n = K.ch_off[c + 1] - K.ch_off[c]
+            ju = K.ch_ujn[c]
+            jv = K.ch_vjn[c]
+            if A.hi[c] > A.lo[c]:
+                if A.lo[c] == 0 and ju >= 0 and A.node_on[ju] == 0:
+                    A.node_on[ju] = 1
+                    changed = True
+                if A.hi[c] == n and jv >= 0 and A.node_on[jv] == 0:
+                    A.node_on[jv] = 1
+                    changed = True
+            if ju >= 0 and (P[nc + ju] != 0.0 or _is_src(K, ju)) and _touch(K, A, c, 0, B):
+                changed = True
+            if jv >= 0 and (P[nc + jv] != 0.0 or _is_src(K, jv)) and _touch(K, A, c, 1, B):
+                changed = True
+        if not changed:
+            break
+
+
+@jit
+def _is_src(K, j):
+    r = K.n_cells + j
+    for k in range(K.src_row.size):
+        if K.src_row[k] == r:
+            return True
+    return False
+
+
+@jit
+def _build_faces(K, A):
+    """The list of active faces: faces inside each channel's active range, its node
+    faces when the range reaches the channel ends, and every manifold."""
+    n_ch = K.ch_off.size - 1
+    k = 0
+    for c in range(n_ch):
+        n = K.ch_off[c + 1] - K.ch_off[c]
+        lo = A.lo[c]
+        hi = A.hi[c]
+        if hi <= lo:
+            continue
+        f0 = K.ch_face0[c]
+        hu = K.ch_hasu[c]
+        if lo == 0 and hu == 1:
+            A.faces[k] = f0
+            k += 1
+        for i in range(lo + 1, hi):
+            A.faces[k] = f0 + hu + i - 1
+            k += 1
+        if hi == n and K.ch_hasv[c] == 1:
+            A.faces[k] = f0 + hu + n - 1
+            k += 1
+    for j in range(K.lin_faces.size):
+        A.faces[k] = K.lin_faces[j]
+        k += 1
+    A.nf[0] = k
+
+
+@jit
+def _set_active(K, A, P, io):
+    """Active set of the coming step from the current pressures ``P`` (and the boundary
+    values at the step's end): the nonzero cells of each channel plus ``B`` dry cells on
+    either side, the end cells next to a node under pressure, every node on a manifold,
+    a source, or a channel that reaches it. Channels with valves or a pre-wet gap stay
+    fully active. With the active set switched off, everything is active."""
+    B = io[BUFFER]
+    n_ch = K.ch_off.size - 1
+    total = 0
+    if io[ACTIVE] == 0:
+        for c in range(n_ch):
+            A.lo[c] = 0
+            A.hi[c] = K.ch_off[c + 1] - K.ch_off[c]
+        for j in range(A.node_on.size):
+            A.node_on[j] = 1
+        _build_faces(K, A)
+        return K.n_cells
+    for c in range(n_ch):
+        o = K.ch_off[c]
+        n = K.ch_off[c + 1] - o
+        if K.ch_fixed[c] == 1:
+            A.lo[c] = 0
+            A.hi[c] = n
+            continue
+        i0 = -1
+        for i in range(n):
+            if P[o + i] != 0.0:
+                i0 = i
+                break
+        lo = n
+        hi = 0
+        if i0 >= 0:
+            i1 = i0
+            for i in range(n - 1, i0 - 1, -1):
+                if P[o + i] != 0.0:
+                    i1 = i
+                    break
+            lo = max(0, i0 - B)
+            hi = min(n, i1 + 1 + B)
+        us = K.ch_uslot[c]
+        vs = K.ch_vslot[c]
+        if us >= 0 and P[us] != 0.0:
+            lo = 0
+            hi = max(hi, min(n, B))
+        if vs >= 0 and P[vs] != 0.0:
+            hi = n
+            lo = min(lo, max(0, n - B))
+        if hi <= lo:
+            lo = 0
+            hi = 0
+        A.lo[c] = lo
+        A.hi[c] = hi
+    _nodes_follow(K, A, P, B)
+    _build_faces(K, A)
+    for c in range(n_ch):
+        total += A.hi[c] - A.lo[c]
+    return total
+
+
+@jit
+def _breach(K, A, y, P, thr, B):
+    """After a step: is pressure above ``thr`` at the edge of the active set (where the
+    sealed boundary of the set would have let fluid through)? Extends the set there and
+    returns True, so the step is redone."""
+    n_ch = K.ch_off.size - 1
+    nc = K.n_cells
+    any_ = False
+    for c in range(n_ch):
+        if K.ch_fixed[c] == 1:
+            continue
+        o = K.ch_off[c]
+        n = K.ch_off[c + 1] - o
+        lo = A.lo[c]
+        hi = A.hi[c]
+        if hi > lo:
+            if lo > 0 and abs(y[o + lo]) > thr:
+                A.lo[c] = max(0, lo - 2 * B)
+                any_ = True
+            if hi < n and abs(y[o + hi - 1]) > thr:
+                A.hi[c] = min(n, hi + 2 * B)
+                any_ = True
+        us = K.ch_uslot[c]
+        vs = K.ch_vslot[c]
+        pu = 0.0 if us < 0 else (y[us] if us < K.n_p else P[us])
+        pv = 0.0 if vs < 0 else (y[vs] if vs < K.n_p else P[vs])
+        if us >= 0 and abs(pu) > thr and _touch(K, A, c, 0, B):
+            any_ = True
+        if vs >= 0 and abs(pv) > thr and _touch(K, A, c, 1, B):
+            any_ = True
+    if any_:
+        for j in range(A.node_on.size):
+            if y[nc + j] != 0.0:
+                P[nc + j] = y[nc + j]
+        _nodes_follow(K, A, P, B)
+        _build_faces(K, A)
+    return any_
+
+
+@jit
 def _inverse_J(target, U0, alpha, Uc, Jc, Ic, thin, guess):
     """Pressure whose Kirchhoff integral J equals ``target`` (bracketing Newton)."""
     lo = -1.0
@@ -171,7 +374,7 @@ def _inverse_J(target, U0, alpha, Uc, Jc, Ic, thin, guess):
 
 
 @jit
-def _kirchhoff_update(K, y, dx):
+def _kirchhoff_update(K, A, y, dx):
     """Newton update of free nodes joined only by channels, taken in potential space.
 
     The linear step ``dp`` becomes ``p_new = Phi^-1(Phi(p) + K(p) dp)`` in the law of
@@ -182,7 +385,7 @@ def _kirchhoff_update(K, y, dx):
     """
     nc = K.n_cells
     for j in range(K.node_law.size):
-        if K.node_law[j] < 0:
+        if K.node_law[j] < 0 or A.node_on[j] == 0:
             continue
         i = nc + j
         p = y[i]
@@ -211,7 +414,7 @@ def _kirchhoff_update(K, y, dx):
 
 
 @jit
-def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
+def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p):
     """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success."""
     maxit = io[MAXIT]
     reuse = io[REUSE] != 0
@@ -234,7 +437,7 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
         if need_jac or st[JAC_HB] != hb:
             # a new Jacobian (or a reused one at a new step size) is assembled into Jd
             need_jac = True
-        assemble_step(K, Wk.P, Wk.q, need_jac, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
+        assemble_step(K, A, Wk.P, Wk.q, need_jac, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
                       Wk.cG, Wk.cJ)
         ist[NRES] += 1
         if inc_ok:
@@ -259,8 +462,8 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             if it == maxit:
                 ist[FAIL_WHERE] = 4
                 return 1
-            assemble_step(K, Wk.P, Wk.q, True, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
-                          Wk.cG, Wk.cJ)
+            assemble_step(K, A, Wk.P, Wk.q, True, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
+                          Wk.bflux, Wk.cG, Wk.cJ)
             need_jac = True
         if it == maxit:
             return 1
@@ -270,15 +473,15 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             ist[JAC_VALID] = 1
             st[JAC_HB] = hb
             ist[NFAC] += 1
-            if factor(LP, LW, Wk.Jd) != 0:
+            if factor(LP, LW, Wk.Jd, A) != 0:
                 ist[JAC_VALID] = 0
                 ist[FAIL_WHERE] = 1
                 return 1
         for i in range(n_p):
             Wk.R[i] = -Wk.R[i]
-        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx)
-        _kirchhoff_update(K, y, Wk.dx)          # before the cells follow the nodes
-        back_substitute(LP, LW, Wk.dx)
+        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx, A)
+        _kirchhoff_update(K, A, y, Wk.dx)       # before the cells follow the nodes
+        back_substitute(LP, LW, Wk.dx, A)
         ist[NEWTON] += 1
         for i in range(n_p):
             yi = y[i] + Wk.dx[i]
@@ -303,6 +506,19 @@ def _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p):
             inc_ok = True
         nold = nd
     return 1
+
+
+@jit
+def _zero_inactive(K, A, y):
+    """Inactive cells hold exactly zero (the predictor may have left round-off)."""
+    n_ch = K.ch_off.size - 1
+    for c in range(n_ch):
+        o = K.ch_off[c]
+        n = K.ch_off[c + 1] - o
+        for i in range(o, o + A.lo[c]):
+            y[i] = 0.0
+        for i in range(o + A.hi[c], o + n):
+            y[i] = 0.0
 
 
 @jit
@@ -462,7 +678,7 @@ def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
 # ---------------------------------------------------------------------------------------
 
 @jit
-def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
+def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
     """Advance until ``t_stop`` (landing on it exactly). Returns a status code."""
     n_p = K.n_p
     nc = K.n_cells
@@ -550,15 +766,27 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, fo, io, st, ist, t_stop):
         atol = st[ATOL_EFF]
         rtol = fo[RTOL]
         for i in range(n_p):
-            Wk.y[i] = Wk.ypred[i]
             Wk.scale[i] = atol + rtol * abs(Y[0, i])
-        # -- Newton ----------------------------------------------------------------------------
-        fail = _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p)
-        if fail != 0 and io[REUSE] != 0 and ist[JAC_VALID] == 0:
-            # the reused Jacobian was stale: refresh it once at the same step size
+            Wk.P[i] = Y[0, i]
+        ist[ACTIVE_CELLS] = _set_active(K, A, Wk.P, io)
+        # -- Newton (redone on a wider active set if the step reached its edge) ------------
+        for _attempt in range(64):
             for i in range(n_p):
                 Wk.y[i] = Wk.ypred[i]
-            fail = _newton(K, LP, LW, Wk, fo, io, st, ist, hb, n_p)
+            _zero_inactive(K, A, Wk.y)
+            fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p)
+            if fail != 0 and io[REUSE] != 0 and ist[JAC_VALID] == 0:
+                # the reused Jacobian was stale: refresh it once at the same step size
+                for i in range(n_p):
+                    Wk.y[i] = Wk.ypred[i]
+                _zero_inactive(K, A, Wk.y)
+                fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p)
+            if fail != 0 or io[ACTIVE] == 0:
+                break
+            if not _breach(K, A, Wk.y, Wk.P, fo[P_WET], io[BUFFER]):
+                break
+            ist[NBREACH] += 1
+            ist[JAC_VALID] = 0
         if fail != 0:
             ist[NFAIL] += 1
             ist[REJECTED] += 1

@@ -59,6 +59,14 @@ class Options:
     fixed_step : float, optional
         Take steps of this size with no error control (convergence studies); steps
         still land on breakpoints and save times.
+    active_set : bool
+        Leave dry cells ahead of a front (zero pressure, no pre-wet, dry neighbours) out
+        of the Newton system until the front comes within ``buffer_cells`` of them. A
+        step whose solution reaches the edge of the set (above ``wet_fraction`` of the
+        pressure scale) is redone on a wider set, so results equal those of the full
+        system to solver tolerance (``tests/test_active_set.py``).
+    buffer_cells : int
+        Dry cells kept active beyond the last wet cell.
     """
 
     method: str = "bdf2"
@@ -75,6 +83,8 @@ class Options:
     flush: float = 1e-30
     steps_per_call: int = 2000
     fixed_step: float | None = None
+    active_set: bool = True
+    buffer_cells: int = 2
 
     def check(self):
         if self.method not in S.METHODS:
@@ -89,6 +99,8 @@ class Options:
             raise ValueError(f"atol must be a positive finite number of Pa, got {self.atol!r}")
         if not self.dt_max > 0:
             raise ValueError(f"dt_max must be > 0, got {self.dt_max!r}")
+        if not (isinstance(self.buffer_cells, int) and self.buffer_cells >= 1):
+            raise ValueError(f"buffer_cells must be an integer >= 1, got {self.buffer_cells!r}")
         if self.first_step is not None and not self.first_step > 0:
             raise ValueError(f"first_step must be > 0, got {self.first_step!r}")
         if self.fixed_step is not None and not (math.isfinite(self.fixed_step)
@@ -181,7 +193,12 @@ class Stepper:
         io[S.REUSE] = 1 if o.jacobian == "reuse" else 0
         io[S.MAX_STEPS] = o.steps_per_call
         io[S.N_CH_MON] = n_ch
+        io[S.ACTIVE] = 1 if o.active_set else 0
+        io[S.BUFFER] = o.buffer_cells
         self.fo, self.io = fo, io
+        from .linalg import full_active
+
+        self.act = full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
         self.st = np.zeros(S.N_ST)
         self.ist = np.zeros(S.N_IST, np.int64)
         self.st[S.ATOL_EFF] = atol
@@ -263,7 +280,8 @@ class Stepper:
 
     def _call(self, t_stop):
         return S.advance(self.system.kern, self.plan, self.lin, self.sched, self.work,
-                         self.hist, self.mon, self.fo, self.io, self.st, self.ist, float(t_stop))
+                         self.hist, self.mon, self.act, self.fo, self.io, self.st, self.ist,
+                         float(t_stop))
 
     def advance_to(self, t_stop: float, on_budget=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
@@ -310,6 +328,7 @@ class Stepper:
                 "newton_iterations": int(i[S.NEWTON]), "jacobians": int(i[S.NJAC]),
                 "factorisations": int(i[S.NFAC]), "residuals": int(i[S.NRES]),
                 "newton_failures": int(i[S.NFAIL]), "compile_time": self.compile_time,
+                "active_set_retries": int(i[S.NBREACH]),
                 "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,

@@ -141,8 +141,8 @@ def test_interrupted_run_leaves_a_readable_file(tmp_path):
     consistent, increasing prefix of the requested ones."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "peelnet", "run", str(NETWORKS / "array120.toml"),
-           "--t-end", "20", "--set", "run.save.count=2001", "--out", str(out),
-           "--no-plot"]
+           "--t-end", "20", "--set", "run.save.count=2001", "--set", "run.dt_max=1e-4",
+           "--out", str(out), "--no-plot"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=ROOT)
     h5 = out / "result.h5"
@@ -152,6 +152,7 @@ def test_interrupted_run_leaves_a_readable_file(tmp_path):
             break
         time.sleep(0.2)
     time.sleep(1.0)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr

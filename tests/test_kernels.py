@@ -101,12 +101,13 @@ def test_structured_solver_matches_superlu(seed):
     plan = linalg.make_plan(system.indptr, system.indices, system.n_cells, system.n_p,
                             system.cell_offset)
     work = linalg.make_work(plan)
-    assert linalg.factor(plan, work, Jd) == 0
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    assert linalg.factor(plan, work, Jd, act) == 0
     J = system.csr(Jd)[:system.n_p, :system.n_p]
     x_true = np.random.default_rng(seed).normal(size=system.n_p) * 1e3
     b = J @ x_true
     x = np.zeros(system.n_p)
-    linalg.solve(plan, work, Jd, b, x)
+    linalg.solve(plan, work, Jd, b, x, act)
     ref = linalg.solve_ref(system.indptr, system.indices, Jd, system.n_p, b)
 
     def backward_error(z):
@@ -127,7 +128,8 @@ def test_singular_matrix_reports_status():
     plan = linalg.make_plan(system.indptr, system.indices, system.n_cells, system.n_p,
                             system.cell_offset)
     work = linalg.make_work(plan)
-    assert linalg.factor(plan, work, np.zeros(system.nnz)) != 0
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    assert linalg.factor(plan, work, np.zeros(system.nnz), act) != 0
 
 
 def test_sealed_end_has_no_unknown_and_no_face():
@@ -155,7 +157,8 @@ def test_fused_step_kernel_equals_assemble(seed):
     Jd = np.zeros(system.nnz)
     V = np.zeros(K.n_cells)
     bf = np.zeros(system.n_bnd)
-    assemble_step(K, P, q, True, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    assemble_step(K, act, P, q, True, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
                   np.zeros(K.n_cells))
     ref_R = -hb * out["F"]
     ref_R[:K.n_cells] += out["V"] - vhist

@@ -164,3 +164,227 @@ def solve_peer_fd(ode, t_end, method, rtol, atol):
     return sol.y[:, -1], wall, {"nfev": int(sol.nfev), "njev": int(sol.njev),
                                  "nlu": int(getattr(sol, "nlu", 0)), "success": bool(sol.success),
                                  "message": sol.message}
+
+
+# ------------------------------------------------------------------------------------
+# A whole network (channels and manifolds, pressure boundaries): the array peer
+# ------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _net_fv(p, pd, n_cells, cell_ch, w, consts, fL, fR, fd, fch, fg, cap_node,
+            F, c, dc, jv):
+    """Right-hand side pieces and Jacobian values of the network ODE.
+
+    Unknown ``k < n`` is a cell (``k < n_cells``) or a free node; index ``k >= n`` is the
+    prescribed node ``k - n`` with pressure ``pd``. Face ``f`` carries ``q`` from ``fL`` to
+    ``fR``: Kirchhoff ``kc/alpha (J_L - J_R)/d`` with channel ``fch`` law, or linear
+    ``g (p_L - p_R)`` when ``fch < 0``. ``jv[4 f + (LL, LR, RL, RR)]`` are ``dF/dp``.
+    """
+    n = p.size
+    for k in range(n):
+        F[k] = 0.0
+        dc[k] = 0.0
+        if k < n_cells:
+            ch = cell_ch[k]
+            U0 = consts[ch, 0]
+            alpha = consts[ch, 1]
+            Uc = consts[ch, 2]
+            r = law_eval(p[k], 0.0, U0, alpha, 0.0, Uc, consts[ch, 3], consts[ch, 4],
+                         consts[ch, 7] != 0.0)
+            c[k] = w[k] * consts[ch, 6] * r[1]
+            X = U0 + alpha * p[k]
+            if X < Uc:
+                q = 2.0 * Uc - X
+                dc[k] = w[k] * consts[ch, 6] * alpha * alpha * 2.0 * Uc * Uc / (q * q * q)
+        else:
+            c[k] = cap_node[k - n_cells]
+    for f in range(fL.size):
+        a = fL[f]
+        b = fR[f]
+        pa = p[a] if a < n else pd[a - n]
+        pb = p[b] if b < n else pd[b - n]
+        ch = fch[f]
+        if ch < 0:
+            q = fg[f] * (pa - pb)
+            da = fg[f]
+            db = -fg[f]
+        else:
+            U0 = consts[ch, 0]
+            alpha = consts[ch, 1]
+            Uc = consts[ch, 2]
+            thin = consts[ch, 7] != 0.0
+            ra = law_eval(pa, 0.0, U0, alpha, 0.0, Uc, consts[ch, 3], consts[ch, 4], thin)
+            rb = law_eval(pb, 0.0, U0, alpha, 0.0, Uc, consts[ch, 3], consts[ch, 4], thin)
+            kc = consts[ch, 5]
+            q = kc / alpha * (ra[4] - rb[4]) / fd[f]
+            da = kc * ra[3] / fd[f]
+            db = -kc * rb[3] / fd[f]
+        if a < n:
+            F[a] -= q
+        if b < n:
+            F[b] += q
+        jv[4 * f] = -da
+        jv[4 * f + 1] = -db
+        jv[4 * f + 2] = da
+        jv[4 * f + 3] = db
+
+
+class NetworkODE:
+    """The network's finite-volume ODE for ``solve_ivp``, built from the graph alone.
+
+    Channels get ``cells`` equal cells with Kirchhoff face fluxes (half-cell faces to
+    their end nodes), manifolds a Poiseuille conductance, pressure boundaries are
+    prescribed. ``solve_ivp`` has no algebraic equations, so a free node gets a small
+    storage ``C = node_capacity`` times the dry capacity ``w a / 4`` of the cells next
+    to it (``1e-6`` changes the flows by far less than the tolerances studied; the
+    benchmark checks it). Unknowns are renumbered by reverse Cuthill-McKee so that LSODA
+    can use a banded Jacobian; BDF gets the sparse one.
+    """
+
+    def __init__(self, net, cells, node_capacity=1e-6):
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        g = net.graph
+        mu = net.viscosity
+        chans = net.channels
+        free = [n for n, d in g.nodes(data=True) if d["control"] is None]
+        fixed = [n for n, d in g.nodes(data=True) if d["control"] == "pressure"]
+        if any(d["control"] == "flow" for _, d in g.nodes(data=True)):
+            raise ValueError("NetworkODE: flow inlets are not supported")
+        if any(d.get("kind") == "valve" for _, _, d in g.edges(data=True)) or net.valves:
+            raise ValueError("NetworkODE: valves are not supported")
+        n_cells = cells * len(chans)
+        self.n_cells = n_cells
+        self.n = n = n_cells + len(free)
+        slot = {m: n_cells + i for i, m in enumerate(free)}
+        slot.update({m: n + i for i, m in enumerate(fixed)})
+        self.fixed = fixed
+        self.pd = np.array([float(g.nodes[m]["schedule"](0.0)) for m in fixed])
+        consts = np.zeros((len(chans), 8))
+        cell_ch = np.repeat(np.arange(len(chans)), cells)
+        w = np.zeros(n_cells)
+        fL, fR, fd, fch, fg = [], [], [], [], []
+        cap = np.zeros(len(free))
+        self.end_face = {}
+        for ic, name in enumerate(chans):
+            u, v = net.ends(name)
+            d = net.edge(name)
+            law = net.law(name)
+            consts[ic] = law.constants()
+            o = ic * cells
+            wc = d["length"] / cells
+            w[o:o + cells] = wc
+            dry_cap = wc * d["compliance"] / 4.0
+            for m in (u, v):
+                if m in slot and slot[m] < n:
+                    cap[slot[m] - n_cells] = max(cap[slot[m] - n_cells], node_capacity * dry_cap)
+            faces = [(slot[u], o, 0.5 * wc)]
+            faces += [(o + i - 1, o + i, wc) for i in range(1, cells)]
+            faces += [(o + cells - 1, slot[v], 0.5 * wc)]
+            if g.degree(u) == 1 and slot[u] < n:
+                faces = faces[1:]                      # sealed start: no face
+            if g.degree(v) == 1 and slot[v] < n:
+                faces = faces[:-1]
+            for a, b, dist in faces:
+                fL.append(a); fR.append(b); fd.append(dist); fch.append(ic); fg.append(0.0)
+            self.end_face[name] = len(fL) - 1 if faces[-1][1] == slot[v] else -1
+        for name in net.manifolds:
+            u, v = net.ends(name)
+            fL.append(slot[u]); fR.append(slot[v]); fd.append(1.0); fch.append(-1)
+            fg.append(net.manifold_conductance(name))
+        # a free node with no channel next to it (manifolds only) gets a tiny storage too
+        cap[cap == 0] = node_capacity * (cap[cap > 0].min() if (cap > 0).any() else 1e-20)
+        self.args = (n_cells, cell_ch, w, consts, np.array(fL), np.array(fR),
+                     np.array(fd), np.array(fch), np.array(fg), cap)
+        self.fL, self.fR = np.array(fL), np.array(fR)
+        nf = len(fL)
+        # Jacobian pattern (original numbering), then the RCM renumbering
+        rows, cols, src = [], [], []
+        for f in range(nf):
+            a, b = fL[f], fR[f]
+            for k, (i, j) in enumerate(((a, a), (a, b), (b, a), (b, b))):
+                if i < n and j < n:
+                    rows.append(i); cols.append(j); src.append(4 * f + k)
+        self.rows, self.cols, self.src = map(np.array, (rows, cols, src))
+        diag = np.arange(n)
+        pat = sp.csr_matrix((np.ones(len(rows) + n), (np.r_[self.rows, diag],
+                                                      np.r_[self.cols, diag])), shape=(n, n))
+        perm = reverse_cuthill_mckee(pat.tocsr(), symmetric_mode=True).astype(np.int64)
+        self.perm = perm
+        self.inv = np.empty(n, dtype=np.int64)
+        self.inv[perm] = np.arange(n)
+        ri, ci = self.inv[self.rows], self.inv[self.cols]
+        self.lband = int(max(0, (ri - ci).max()))
+        self.uband = int(max(0, (ci - ri).max()))
+        self.ri, self.ci = ri, ci
+        self.buf = dict(F=np.zeros(n), c=np.zeros(n), dc=np.zeros(n), jv=np.zeros(4 * nf))
+        self.nfev = 0
+        self.njev = 0
+
+    def _eval(self, y):
+        p = np.empty(self.n)
+        p[self.perm] = y
+        b = self.buf
+        _net_fv(p, self.pd, *self.args, b["F"], b["c"], b["dc"], b["jv"])
+        return p, b["F"], b["c"], b["dc"], b["jv"]
+
+    def rhs(self, t, y):
+        self.nfev += 1
+        _, F, c, _, _ = self._eval(y)
+        return (F / c)[self.perm]
+
+    def _jac_coo(self, y):
+        """Jacobian of ``F/c`` in the RCM numbering as (rows, cols, values)."""
+        self.njev += 1
+        _, F, c, dc, jv = self._eval(y)
+        vals = jv[self.src] / c[self.rows]
+        dvals = -F * dc / (c * c)
+        n = self.n
+        return (np.r_[self.ri, np.arange(n)], np.r_[self.ci, np.arange(n)],
+                np.r_[vals, dvals[self.perm]])
+
+    def jac_banded(self, t, y):
+        r, cc, v = self._jac_coo(y)
+        out = np.zeros((self.lband + self.uband + 1, self.n))
+        np.add.at(out, (self.uband + r - cc, cc), v)
+        return out
+
+    def jac_sparse(self, t, y):
+        r, cc, v = self._jac_coo(y)
+        return sp.csc_matrix((v, (r, cc)), shape=(self.n, self.n))
+
+    def sparsity(self):
+        r, cc, _ = self._jac_coo(np.zeros(self.n))
+        self.njev -= 1
+        return sp.csc_matrix((np.ones(r.size), (r, cc)), shape=(self.n, self.n))
+
+    def end_flows(self, y, channels):
+        """Flow out of the end of each channel in ``channels`` (m^3/s), state ``y``."""
+        p, *_ = self._eval(y)
+        pf = np.r_[p, self.pd]
+        out = []
+        for name in channels:
+            f = self.end_face[name]
+            ch, d = self.args[7][f], self.args[6][f]
+            U0, alpha, Uc, Jc, Ic, kc, _, thin = self.args[3][ch]
+            ra = law_eval(pf[self.fL[f]], 0.0, U0, alpha, 0.0, Uc, Jc, Ic, thin != 0)
+            rb = law_eval(pf[self.fR[f]], 0.0, U0, alpha, 0.0, Uc, Jc, Ic, thin != 0)
+            out.append(kc / alpha * (ra[4] - rb[4]) / d)
+        return np.array(out)
+
+
+def solve_network_peer(ode: NetworkODE, t_end, t_eval, method, rtol, atol, time_limit=None):
+    """One peer run on ``ode`` from dry; returns (solution, wall time, stats)."""
+    kw = dict(rtol=rtol, atol=atol, t_eval=t_eval)
+    if method == "LSODA":
+        kw.update(jac=ode.jac_banded, lband=ode.lband, uband=ode.uband)
+    elif method in ("BDF", "Radau"):
+        kw.update(jac=ode.jac_sparse, jac_sparsity=ode.sparsity())
+    else:
+        raise ValueError(method)
+    ode.nfev = ode.njev = 0
+    t0 = time.perf_counter()
+    sol = solve_ivp(ode.rhs, (0.0, t_end), np.zeros(ode.n), method=method, **kw)
+    wall = time.perf_counter() - t0
+    return sol, wall, {"nfev": int(sol.nfev), "njev": int(sol.njev),
+                       "nlu": int(getattr(sol, "nlu", 0)), "success": bool(sol.success),
+                       "message": sol.message}

@@ -73,7 +73,7 @@ def cmd_info(args) -> int:
     if sc.description:
         print(f"  {sc.description}")
     print("nodes: " + ", ".join(f"{v} {k}{'s' if v > 1 else ''}" for k, v in kinds.items()))
-    chans, mans = net.channels(), net.manifolds()
+    chans, mans = net.channels, net.manifolds
     print(f"edges: {len(chans)} peeling channels (total length "
           f"{sum(net.edge(c)['length'] for c in chans) * 1e3:.4g} mm), {len(mans)} manifolds")
     if net.valves:
@@ -94,7 +94,7 @@ def cmd_info(args) -> int:
     r = sc.run
     if r.get("t_end"):
         print(f"will compute: transient from t = 0 ({r.get('initial', 'dry')}) to "
-              f"{r['t_end']:g} s, {r.get('method', 'bdf2')}, rtol {r.get('rtol', 1e-4):g}, "
+              f"{r['t_end']:g} s, {r.get('method', 'bdf')}, rtol {r.get('rtol', 1e-4):g}, "
               f"{_n_saves(r)} saved times")
     else:
         print("will compute: steady state only (no run.t_end)")
@@ -149,7 +149,7 @@ def cmd_run(args) -> int:
     h5 = out / "result.h5"
     quiet = args.quiet or not sys.stderr.isatty()
     if not args.quiet:
-        print(f"running {sc.name}: {len(sc.network.channels())} channels to t = {t_end:g} s; "
+        print(f"running {sc.name}: {len(sc.network.channels)} channels to t = {t_end:g} s; "
               f"results -> {h5}", flush=True)
     try:
         res = simulate(sc.network, t_end, out=h5, progress=not quiet, scene_text=sc.text,
@@ -234,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--t-end", type=float, help="end time (s), overrides the scene")
     sp.add_argument("--cells", type=int, help="cells per channel, overrides the scene")
     sp.add_argument("--rtol", type=float, help="relative tolerance, overrides the scene")
-    sp.add_argument("--method", choices=["bdf2", "euler"], help="time integrator")
+    sp.add_argument("--method", choices=["bdf", "bdf2", "euler"], help="time integrator")
     sp.add_argument("--plot", dest="plot", action="store_true", default=None,
                     help="write pictures (default: as the scene asks)")
     sp.add_argument("--no-plot", dest="plot", action="store_false", help="no pictures")

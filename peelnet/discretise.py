@@ -167,8 +167,8 @@ def discretise(net, cells=64) -> System:
     """
     net.validate()
     g = net.graph
-    chans = net.channels()
-    mans = net.manifolds()
+    chans = net.channels
+    mans = net.manifolds
 
     def cell_spec(name):
         if isinstance(cells, dict):

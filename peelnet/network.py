@@ -88,9 +88,11 @@ class Network:
     def edges(self) -> list[str]:
         return list(self._edges)
 
+    @property
     def channels(self) -> list[str]:
         return [e for e in self._edges if self.edge(e)["kind"] == "channel"]
 
+    @property
     def manifolds(self) -> list[str]:
         return [e for e in self._edges if self.edge(e)["kind"] == "manifold"]
 

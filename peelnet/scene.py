@@ -65,7 +65,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
               "footprint": ("str", False, "cosine")},
     "run": {"t_end": ("time", False, None), "cells": ("cells", False, 64),
             "rtol": ("float", False, 1e-4), "atol": ("pressure", False, None),
-            "method": ("str", False, "bdf2"), "initial": ("str", False, "dry"),
+            "method": ("str", False, "bdf"), "initial": ("str", False, "dry"),
             "save": ("save", False, None), "dt_max": ("time", False, None),
             "first_step": ("time", False, None), "jacobian": ("str", False, "fresh")},
     "output": {"fields": ("fields", False, True), "plots": ("plots", False, True),
@@ -73,7 +73,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 }
 ELEMENTS = ("inlet", "outlet", "junction", "channel", "manifold", "valve", "beam")
 TOP = {"scene", "network", "params", "defaults", "run", "output", "repeat", *ELEMENTS}
-CHOICES = {("channel", "law"): ("full", "thin"), ("run", "method"): ("bdf2", "euler"),
+CHOICES = {("channel", "law"): ("full", "thin"),
+           ("run", "method"): ("bdf", "bdf2", "euler"),
            ("run", "initial"): ("dry", "steady"), ("run", "jacobian"): ("fresh", "reuse"),
            ("valve", "footprint"): ("cosine", "step")}
 
@@ -643,8 +644,8 @@ def _build(data: dict, path, text: str) -> Scene:
         raise ctx.err("run.rtol", f"must be between 0 and 1, got {run['rtol']:g}")
     if isinstance(run.get("cells"), dict):
         for ch in run["cells"]:
-            if ch != "default" and ch not in net.channels():
-                raise ctx.err(f"run.cells.{ch}", f"unknown channel{_closest(ch, net.channels())}")
+            if ch != "default" and ch not in net.channels:
+                raise ctx.err(f"run.cells.{ch}", f"unknown channel{_closest(ch, net.channels)}")
     if "save" in run:
         run["save"] = _save_spec(run["save"], ctx)
     out = {}
@@ -655,9 +656,9 @@ def _build(data: dict, path, text: str) -> Scene:
             else default
     if isinstance(out["fields"], list):
         for ch in out["fields"]:
-            if ch not in net.channels():
+            if ch not in net.channels:
                 raise ctx.err("output.fields", f"unknown channel {ch!r}"
-                              f"{_closest(ch, net.channels())}")
+                              f"{_closest(ch, net.channels)}")
     return Scene(network=net, run=run, output=out, path=Path(path) if path else None,
                  text=text, name=scene_meta.get("name", Path(path).stem if path else "scene"),
                  description=scene_meta.get("description", ""))

@@ -109,7 +109,7 @@ class SteadySolution:
     def volume(self) -> float:
         """Fluid volume stored in all channel gaps (m^3), by quadrature of the profiles."""
         total = 0.0
-        for ch in self.network.channels():
+        for ch in self.network.channels:
             L = self.network.edge(ch)["length"]
             z = np.linspace(0, L, 401)
             A = self.network.law(ch).area(self.profile(ch, z))

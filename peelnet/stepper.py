@@ -48,8 +48,9 @@ N_IO = 7
 T, H, H_KEEP, ATOL_EFF, PMAX, FUN_T, T_REQ, LAST_ERR, JAC_HB, LAST_DX = range(10)
 N_ST = 10
 NHIST, STEPS, REJECTED, NEWTON, NJAC, NFAC, NRES, NFAIL, JAC_VALID, NEV, ORDER, \
-    CALL_STEPS, FAIL_WHERE, NBREACH, ACTIVE_CELLS = range(15)
-N_IST = 15
+    CALL_STEPS, FAIL_WHERE, NBREACH, ACTIVE_CELLS, KORD, NSAME, NREJ_ROW = range(18)
+NORD = 18          # NORD + k - 1: accepted steps taken at order k (k = 1..5)
+N_IST = 23
 
 # ---- status codes ----------------------------------------------------------------------
 DONE, NEED_BC, BUDGET, FAIL_STEP, FAIL_NONFINITE, EVENTS_FULL = range(6)
@@ -62,7 +63,10 @@ STATUS_TEXT = {
     EVENTS_FULL: "event buffer full",
 }
 
-METHODS = {"euler": 0, "bdf2": 1}
+#: method name -> highest BDF order (BDF1 is implicit Euler; "bdf" varies the order)
+METHODS = {"euler": 1, "bdf2": 2, "bdf": 5}
+#: history rows kept: the order-(k+1) error estimate of BDF-5 needs 7 past states
+N_HIST = 7
 
 #: A cell counts as wet for front tracking above this fraction of the pressure at the
 #: channel end being filled: it skips the partly filled front cell and its precursor,
@@ -72,7 +76,7 @@ FRONT_REL = 0.03
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
                            "R", "dx", "y", "ypred", "err", "Vhist", "scale", "ydot",
-                           "funvals", "bvals"])
+                           "funvals", "bvals", "bnew"])
 Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir", "bps",
                              "bp_jump"])
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
@@ -97,7 +101,7 @@ def make_work(system, n_fun_vals: int) -> Work:
                 V=z(K.n_cells), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
                 cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
                 ypred=z(n_p), err=z(n_p), Vhist=z(K.n_cells), scale=z(n_p), ydot=z(n_p),
-                funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd))
+                funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd))
 
 
 # ---------------------------------------------------------------------------------------
@@ -414,18 +418,20 @@ def _kirchhoff_update(K, A, y, dx):
 
 
 @jit
-def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p):
-    """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success."""
+def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, reuse):
+    """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success.
+
+    ``reuse``: simplified Newton (keep the Jacobian while the increments contract).
+    """
     maxit = io[MAXIT]
-    reuse = io[REUSE] != 0
     kappa = fo[KAPPA]
     flush = fo[FLUSH]
     nold = 0.0
     rate = -1.0
     inc_ok = False
-    fresh = False
     y = Wk.y
     polish = False
+    jac_now = False      # Jacobian assembled at the iterate the last increment came from
     for it in range(maxit + 1):
         for i in range(n_p):
             Wk.P[i] = y[i]
@@ -468,8 +474,8 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p):
         if it == maxit:
             return 1
         if need_jac:
+            jac_now = True
             ist[NJAC] += 1
-            fresh = True
             ist[JAC_VALID] = 1
             st[JAC_HB] = hb
             ist[NFAC] += 1
@@ -497,10 +503,17 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p):
         if it > 0:
             rate = nd / nold if nold > 0 else 0.0
             if rate >= 0.9:
-                if reuse and not fresh:
+                if reuse and not jac_now:
+                    # slow with a Jacobian from an earlier iterate: take a fresh one here
+                    # and go on (full Newton from this iterate)
                     ist[JAC_VALID] = 0
+                    nold = nd
+                    rate = -1.0
+                    jac_now = True
+                    continue
                 ist[FAIL_WHERE] = 3
                 return 1
+        jac_now = False
         if nd == 0.0 or (rate >= 0.0 and rate / (1.0 - rate) * nd < kappa) or \
                 (rate < 0.0 and nd < 0.1 * kappa):
             inc_ok = True
@@ -678,11 +691,58 @@ def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
 # ---------------------------------------------------------------------------------------
 
 @jit
+def _order_errors(Wk, Y, Tn, xs, dd, t_new, k, nh, kmax, n_p):
+    """Normalised local errors the step just taken would have had at orders k-1 and k+1.
+
+    The BDF-m local error is ``f[t_new, Tn[0..m]] prod_{j<m} (t_new - Tn[j]) / alpha_0(m)``
+    with ``f[...]`` the divided difference of order m+1 through the new and past states
+    (the same formula gives the order-k estimate used for step control). Returns -1 for
+    an order that is not available.
+    """
+    M = k + 2 if (k < kmax and nh >= k + 2) else k
+    xs[0] = t_new
+    for m in range(1, M + 1):
+        xs[m] = Tn[m - 1]
+    am = 0.0
+    for m in range(1, k):
+        am += 1.0 / (t_new - xs[m])
+    ap = 0.0
+    for m in range(1, k + 2):
+        ap += 1.0 / (t_new - xs[m])
+    pm = 1.0
+    for m in range(1, k):
+        pm *= t_new - xs[m]
+    pp = pm * (t_new - xs[k]) * (t_new - xs[k + 1])
+    sm = 0.0
+    sp = 0.0
+    for i in range(n_p):
+        dd[0] = Wk.y[i]
+        for m in range(1, M + 1):
+            dd[m] = Y[m - 1, i]
+        for j in range(1, M + 1):
+            for m in range(M, j - 1, -1):
+                dd[m] = (dd[m] - dd[m - 1]) / (xs[m] - xs[m - j])
+        if k >= 2:
+            r = dd[k] * pm / am / Wk.scale[i]
+            sm += r * r
+        if M == k + 2:
+            r = dd[k + 2] * pp / ap / Wk.scale[i]
+            sp += r * r
+    em = math.sqrt(sm / max(n_p, 1)) if k >= 2 else -1.0
+    ep = math.sqrt(sp / max(n_p, 1)) if M == k + 2 else -1.0
+    return em, ep
+
+
+@jit
 def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
     """Advance until ``t_stop`` (landing on it exactly). Returns a status code."""
     n_p = K.n_p
     nc = K.n_cells
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    xs = np.zeros(N_HIST + 1)
+    cv = np.zeros(N_HIST + 1)
+    lw = np.zeros(N_HIST + 1)
+    dd = np.zeros(N_HIST + 1)
     bps = S.bps
     ist[CALL_STEPS] = 0
     while True:
@@ -723,40 +783,50 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
                 st[T_REQ] = t_new
                 return NEED_BC
         _fill_bc(S, Wk, n_p, t_new, True)
-        # -- scheme coefficients -----------------------------------------------------------
+        # -- scheme coefficients: BDF of order k on the actual past times -------------------
+        # alpha_j = l_j'(t_new) for the Lagrange basis on (t_new, Tn[0..k-1]); the
+        # residual V - Vhist - hb F = 0 is sum_j alpha_j V_j = F divided by alpha_0
         nh = ist[NHIST]
-        bdf = io[METHOD] == 1 and nh >= 3
-        h1 = Tn[0] - Tn[1] if nh >= 2 else 0.0
-        h2 = Tn[1] - Tn[2] if nh >= 3 else 0.0
-        if bdf:
-            w = h / h1
-            c1 = (1.0 + w) * (1.0 + w) / (1.0 + 2.0 * w)
-            c2 = w * w / (1.0 + 2.0 * w)
-            hb = h * (1.0 + w) / (1.0 + 2.0 * w)
-            for i in range(nc):
-                # c1 V_n - c2 V_{n-1} with c1 = 1 + c2, written so that a state at rest
-                # has an exactly zero residual
-                Wk.Vhist[i] = Vh[0, i] + c2 * (Vh[0, i] - Vh[1, i])
-        else:
-            c1 = 1.0
-            c2 = 0.0
-            hb = h
-            for i in range(nc):
-                Wk.Vhist[i] = Vh[0, i]
-        # -- predictor and error weights -----------------------------------------------------
-        if nh >= 3 and bdf:
-            t0 = Tn[0]
-            t1 = Tn[1]
-            t2 = Tn[2]
-            l0 = (t_new - t1) * (t_new - t2) / ((t0 - t1) * (t0 - t2))
-            l1 = (t_new - t0) * (t_new - t2) / ((t1 - t0) * (t1 - t2))
-            l2 = (t_new - t0) * (t_new - t1) / ((t2 - t0) * (t2 - t1))
+        k = min(ist[KORD], nh - 1) if nh >= 2 else 1
+        if k < 1:
+            k = 1
+        xs[0] = t_new
+        for m in range(1, k + 1):
+            xs[m] = Tn[m - 1]
+        a0 = 0.0
+        for m in range(1, k + 1):
+            a0 += 1.0 / (t_new - xs[m])
+        hb = 1.0 / a0
+        for j in range(2, k + 1):
+            num = 1.0
+            for m in range(1, k + 1):
+                if m != j:
+                    num *= t_new - xs[m]
+            den = 1.0
+            for m in range(k + 1):
+                if m != j:
+                    den *= xs[j] - xs[m]
+            cv[j] = -num / den * hb
+        for i in range(nc):
+            # Vhist = V_1 + sum_{j>=2} c_j (V_j - V_1), exactly V_1 for a state at rest
+            v1 = Vh[0, i]
+            acc = v1
+            for j in range(2, k + 1):
+                acc += cv[j] * (Vh[j - 1, i] - v1)
+            Wk.Vhist[i] = acc
+        # -- predictor: the polynomial through Y[0..k] at t_new -------------------------------
+        if nh >= 2:
+            for m in range(k + 1):
+                lm = 1.0
+                for n_ in range(k + 1):
+                    if n_ != m:
+                        lm *= (t_new - Tn[n_]) / (Tn[m] - Tn[n_])
+                lw[m] = lm
             for i in range(n_p):
-                Wk.ypred[i] = l0 * Y[0, i] + l1 * Y[1, i] + l2 * Y[2, i]
-        elif nh >= 2:
-            r = h / h1
-            for i in range(n_p):
-                Wk.ypred[i] = Y[0, i] + r * (Y[0, i] - Y[1, i])
+                acc = 0.0
+                for m in range(k + 1):
+                    acc += lw[m] * Y[m, i]
+                Wk.ypred[i] = acc
         else:
             for i in range(n_p):
                 Wk.P[i] = Y[0, i]
@@ -774,13 +844,14 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
             for i in range(n_p):
                 Wk.y[i] = Wk.ypred[i]
             _zero_inactive(K, A, Wk.y)
-            fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p)
-            if fail != 0 and io[REUSE] != 0 and ist[JAC_VALID] == 0:
-                # the reused Jacobian was stale: refresh it once at the same step size
+            fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, io[REUSE] != 0)
+            if fail != 0 and io[REUSE] != 0:
+                # simplified Newton failed: redo the step once with full Newton
+                ist[JAC_VALID] = 0
                 for i in range(n_p):
                     Wk.y[i] = Wk.ypred[i]
                 _zero_inactive(K, A, Wk.y)
-                fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p)
+                fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, False)
             if fail != 0 or io[ACTIVE] == 0:
                 break
             if not _breach(K, A, Wk.y, Wk.P, fo[P_WET], io[BUFFER]):
@@ -796,22 +867,17 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
         # -- local error -------------------------------------------------------------------------
         for i in range(n_p):
             Wk.scale[i] = atol + rtol * max(abs(Y[0, i]), abs(Wk.y[i]))
-        if bdf:
-            cf = h * (h + h1) / ((2.0 * h + h1) * (h + h1 + h2))
+        if nh >= 2:
+            # local error of BDF-k: (y - y_pred) / (alpha_0 (t_new - Tn[k]))
+            cf = 1.0 / (a0 * (t_new - Tn[k]))
             for i in range(n_p):
                 Wk.err[i] = cf * (Wk.y[i] - Wk.ypred[i])
-            q = 2
-        elif nh >= 2:
-            cf = h / (h + h1)
-            for i in range(n_p):
-                Wk.err[i] = cf * (Wk.y[i] - Wk.ypred[i])
-            q = 1
         else:
             for i in range(nc):
                 Wk.err[i] = 0.5 * (Wk.y[i] - Y[0, i] - h * Wk.ydot[i])
             for i in range(nc, n_p):
                 Wk.err[i] = 0.0
-            q = 1
+        q = k
         en = _wrms(Wk.err, Wk.scale, n_p)
         st[LAST_ERR] = en
         if not np.isfinite(en):
@@ -820,24 +886,60 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
             en = 0.0
         if en > 1.0:
             ist[REJECTED] += 1
+            ist[NREJ_ROW] += 1
             fac = max(fo[FAC_MIN], fo[SAFETY] * en ** (-1.0 / (q + 1)))
             st[H] = h * fac
+            if ist[NREJ_ROW] >= 2 and ist[KORD] > 1 and io[METHOD] > 2:
+                # repeated error-test failures: fall back one order (as DASSL, CVODE do)
+                ist[KORD] -= 1
+                ist[NSAME] = 0
             continue
+        ist[NREJ_ROW] = 0
+        # -- order for the next step (variable-order BDF only) ---------------------------------
+        kn = k
+        fac = fo[FAC_MAX] if en == 0.0 else min(fo[FAC_MAX], fo[SAFETY] * en ** (-1.0 / (q + 1)))
+        if io[METHOD] > 2 and nh >= 2 and fo[FIXED] == 0.0:
+            ist[NSAME] += 1
+            if ist[NSAME] > k:
+                em, ep = _order_errors(Wk, Y, Tn, xs, dd, t_new, k, nh, io[METHOD], n_p)
+                fm = 0.0 if em < 0.0 else (fo[FAC_MAX] if em == 0.0 else
+                                           fo[SAFETY] * em ** (-1.0 / k))
+                fp = 0.0 if ep < 0.0 else (fo[FAC_MAX] if ep == 0.0 else
+                                           fo[SAFETY] * ep ** (-1.0 / (k + 2)))
+                if fm > fac and fm >= fp:
+                    kn = k - 1
+                    fac = min(fo[FAC_MAX], fm)
+                elif fp > fac:
+                    kn = k + 1
+                    fac = min(fo[FAC_MAX], fp)
+                if kn != k:
+                    ist[NSAME] = 0
+        # fixed methods (and fixed steps) use their highest order once history allows
+        ist[KORD] = kn if (io[METHOD] > 2 and fo[FIXED] == 0.0) else io[METHOD]
         # -- accept ----------------------------------------------------------------------------
-        for i in range(n_p):
-            Y[2, i] = Y[1, i]
-            Y[1, i] = Y[0, i]
-            Y[0, i] = Wk.y[i]
-        Tn[2] = Tn[1]
-        Tn[1] = Tn[0]
+        nrow = Y.shape[0]
+        for r in range(nrow - 1, 0, -1):
+            Tn[r] = Tn[r - 1]
+            for i in range(n_p):
+                Y[r, i] = Y[r - 1, i]
         Tn[0] = t_new
+        for i in range(n_p):
+            Y[0, i] = Wk.y[i]
+        for b in range(Bh.shape[1]):
+            b1 = Bh[0, b]
+            acc = b1
+            for j in range(2, k + 1):
+                acc += cv[j] * (Bh[j - 1, b] - b1)
+            Wk.bnew[b] = acc + hb * Wk.bflux[b]
+        for r in range(Vh.shape[0] - 1, 0, -1):
+            for i in range(nc):
+                Vh[r, i] = Vh[r - 1, i]
+            for b in range(Bh.shape[1]):
+                Bh[r, b] = Bh[r - 1, b]
         for i in range(nc):
-            Vh[1, i] = Vh[0, i]
             Vh[0, i] = Wk.V[i]
         for b in range(Bh.shape[1]):
-            bn = Bh[0, b] + c2 * (Bh[0, b] - Bh[1, b]) + hb * Wk.bflux[b]
-            Bh[1, b] = Bh[0, b]
-            Bh[0, b] = bn
+            Bh[0, b] = Wk.bnew[b]
         pm = st[PMAX]
         for i in range(n_p):
             if abs(Wk.y[i]) > pm:
@@ -846,16 +948,19 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
         st[T] = t_new
         ist[STEPS] += 1
         ist[ORDER] = q
-        fac = fo[FAC_MAX] if en == 0.0 else min(fo[FAC_MAX], fo[SAFETY] * en ** (-1.0 / (q + 1)))
+        ist[NORD + q - 1] += 1
         hn = h * fac
         if landing and st[H_KEEP] > hn:
             hn = st[H_KEEP]
         if jb >= 0 and t_new == bps[jb]:
             ist[NHIST] = 1
+            if io[METHOD] > 2:
+                ist[KORD] = 1
+                ist[NSAME] = 0
             if S.bp_jump[jb]:
                 hn = min(hn, fo[H_RESTART])
         else:
-            ist[NHIST] = min(nh + 1, 3)
+            ist[NHIST] = min(nh + 1, nrow)
         if fo[FIXED] > 0.0:
             hn = fo[FIXED]
         st[H] = hn

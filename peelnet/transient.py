@@ -33,8 +33,14 @@ class Options:
 
     Attributes
     ----------
-    method : {"bdf2", "euler"}
-        Time integrator (both L-stable; Euler keeps the discrete maximum principle).
+    method : {"bdf", "bdf2", "euler"}
+        Time integrator. ``"bdf"`` (default): variable-step, variable-order BDF (orders
+        1-5 chosen each step from the local error estimates of the neighbouring orders,
+        as in DASSL and CVODE) on the actual past times; the least work for a given error
+        on every benchmark here. ``"bdf2"``: order 2, L-stable. ``"euler"``: implicit
+        Euler, L-stable and the only one that keeps the discrete maximum principle.
+        BDF3-5 are A(alpha)-stable (86, 73, 51 degrees), enough for the real spectrum of
+        the peeling diffusion operator.
     rtol, atol : float
         Local error tolerances; ``atol`` in Pa (default ``rtol * pressure scale``).
     dt_max, dt_min, first_step : float
@@ -69,7 +75,7 @@ class Options:
         Dry cells kept active beyond the last wet cell.
     """
 
-    method: str = "bdf2"
+    method: str = "bdf"
     rtol: float = 1e-4
     atol: float | None = None
     dt_max: float = math.inf
@@ -154,8 +160,8 @@ class Stepper:
         self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
                              n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
-        self.hist = S.Hist(Y=np.zeros((3, n_p)), Tn=np.zeros(3), Vh=np.zeros((2, nc)),
-                           Bh=np.zeros((2, nb)))
+        self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
+                           Vh=np.zeros((S.N_HIST - 1, nc)), Bh=np.zeros((S.N_HIST - 1, nb)))
         n_ch = len(sysm.channels)
         co = sysm.cell_offset
         self.mon = S.Mon(
@@ -178,7 +184,9 @@ class Stepper:
         fo = np.zeros(S.N_FO)
         fo[S.RTOL], fo[S.ATOL] = rtol, atol
         fo[S.DT_MAX], fo[S.DT_MIN] = o.dt_max, o.dt_min
-        fo[S.SAFETY], fo[S.FAC_MAX], fo[S.FAC_MIN] = 0.9, 5.0, 0.2
+        # safety 0.8: fewest rejections for the least work on the single channel and the
+        # 120-channel array (benchmarks/array.py, single_channel.py; 0.7-0.9 measured)
+        fo[S.SAFETY], fo[S.FAC_MAX], fo[S.FAC_MIN] = 0.8, 5.0, 0.2
         fo[S.KAPPA], fo[S.MASS_TOL] = o.newton_tol, o.mass_tol
         fo[S.FLUSH] = o.flush * p_scale
         fo[S.H_RESTART] = first
@@ -230,6 +238,8 @@ class Stepper:
         H.Tn[:] = t0
         self.st[S.T] = t0
         self.ist[S.NHIST] = 1
+        self.ist[S.KORD] = 1
+        self.ist[S.NSAME] = 0
         # stored volumes exactly as the kernel computes them (so a state at rest has a
         # residual of exactly zero)
         W = self.work
@@ -329,6 +339,7 @@ class Stepper:
                 "factorisations": int(i[S.NFAC]), "residuals": int(i[S.NRES]),
                 "newton_failures": int(i[S.NFAIL]), "compile_time": self.compile_time,
                 "active_set_retries": int(i[S.NBREACH]),
+                "steps_by_order": [int(v) for v in i[S.NORD:S.NORD + 5]],
                 "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,
@@ -456,7 +467,7 @@ def _default_save_times(t0, t_end, n=101):
     return np.linspace(t0, t_end, n)
 
 
-def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initial="dry",
+def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initial="dry",
              save_at=None, fields=True, out=None, progress=False, wall_time=None,
              max_steps=None, options: Options | None = None, scene_text=None,
              **option_overrides) -> Result:
@@ -472,7 +483,8 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf2", initi
     rtol, atol : float
         Local error tolerances (``atol`` in Pa; default ``rtol`` times the largest
         prescribed pressure).
-    method : {"bdf2", "euler"}
+    method : {"bdf", "bdf2", "euler"}
+        Time integrator (see :class:`Options`; variable-order BDF by default).
     initial : {"dry", "steady"} or array
         Zero pressure everywhere, the steady state of the ``t = 0`` boundary values, or
         explicit pressure unknowns.

@@ -93,8 +93,8 @@ channel = [{ name = "c{i}", from = "in", to = "j{i}" },
 """
     sc = parse_scene(text, path="r.toml")
     net = sc.network
-    assert [c for c in net.channels() if c.startswith("c")] == [f"c{i}" for i in range(5)]
-    assert [c for c in net.channels() if c.startswith("d")] == ["d00", "d02", "d04"]
+    assert [c for c in net.channels if c.startswith("c")] == [f"c{i}" for i in range(5)]
+    assert [c for c in net.channels if c.startswith("d")] == ["d00", "d02", "d04"]
     assert net.edge("c3")["length"] == pytest.approx(6e-3)
     assert net.node("j4")["pos"] == pytest.approx((8e-3, 0.0))
 
@@ -103,7 +103,7 @@ def test_array_scene_is_compact():
     path = NETWORKS / "array120.toml"
     assert len(path.read_text().splitlines()) < 60
     net = load_scene(path).network
-    assert len(net.channels()) == 120 and len(net.manifolds()) == 240
+    assert len(net.channels) == 120 and len(net.manifolds) == 240
 
 
 def err(text, **kw):
@@ -150,7 +150,7 @@ def test_out_of_range_values(bad, expect):
 def test_out_of_range_run_settings():
     assert "run.rtol: must be between 0 and 1" in err(BASE + "rtol = 2.0\n")
     assert "run.cells: must be >= 1" in err(BASE + "cells = 0\n")
-    assert "run.method: must be one of 'bdf2', 'euler'" in err(BASE + 'method = "rk45"\n')
+    assert "run.method: must be one of 'bdf', 'bdf2', 'euler'" in err(BASE + 'method = "rk45"\n')
 
 
 def test_unknown_node_in_edge():

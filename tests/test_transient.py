@@ -36,7 +36,7 @@ def manifold_network():
     return net
 
 
-@pytest.mark.parametrize("method", ["bdf2", "euler"])
+@pytest.mark.parametrize("method", ["bdf", "bdf2", "euler"])
 def test_mass_balance_exact(method):
     """V(t) - V(0) = sum of boundary volumes, to 1e-9 (measured ~1e-12): boundary
     volumes are integrated with the stepper's own formula."""
@@ -76,16 +76,18 @@ def test_initial_steady_stays_steady():
 
 def test_discrete_maximum_principle():
     """Dry start, non-negative boundary pressures: Euler keeps 0 <= p <= max BC (up to
-    round-off); BDF2 is not guaranteed to (its -c2 history weight) and is measured."""
+    round-off); BDF2 and higher are not guaranteed to (their negative history weights)
+    and are measured."""
     net = random_network(4, flow_inlet=False)
     pmax = net.pressure_scale()
     res = pn.simulate(net, 0.5, cells=12, method="euler", save_at=np.linspace(0, 0.5, 51))
     p = res.p_cells
     assert p.min() >= -1e-9 * pmax
     assert p.max() <= pmax * (1 + 1e-9)
-    res2 = pn.simulate(net, 0.5, cells=12, method="bdf2", save_at=np.linspace(0, 0.5, 51))
-    over = max(-res2.p_cells.min(), res2.p_cells.max() - pmax) / pmax
-    assert over < 1e-2        # measured: ~1e-6 here; reported in the closing note
+    for method in ("bdf2", "bdf"):
+        res2 = pn.simulate(net, 0.5, cells=12, method=method, save_at=np.linspace(0, 0.5, 51))
+        over = max(-res2.p_cells.min(), res2.p_cells.max() - pmax) / pmax
+        assert over < 1e-2    # measured: 2e-20 (BDF2), 9e-17 (BDF) here
 
 
 def test_area_never_negative_under_suction():
@@ -163,7 +165,7 @@ def test_results_accessors_and_hdf5_round_trip(tmp_path):
     back = pn.load(path)
     assert back.status == "complete"
     np.testing.assert_array_equal(back.t, res.t)
-    for ch in net.channels():
+    for ch in net.channels:
         np.testing.assert_array_equal(back.pressure(ch), res.pressure(ch))
         np.testing.assert_array_equal(back.gap(ch), res.gap(ch))
         np.testing.assert_array_equal(back.z(ch), res.z(ch))

@@ -152,3 +152,26 @@ def test_barenblatt_release():
     # volume released stays in the channel (sealed end, front far from the outlet)
     res = out[-1][2]
     assert np.max(np.abs(res.volume() / res.volume()[0] - 1)) < 1e-12
+
+
+def test_variable_order_bdf_converges_with_tolerance():
+    """Variable-order BDF (the default) against a tight BDF2 reference on the same mesh:
+    the error falls with rtol, orders above 2 are used, and at equal rtol it beats BDF2.
+
+    Measured (64 cells, t = 0.1 s, mean |dp|/p0): rtol 1e-4 8.0e-6, 1e-5 2.6e-6,
+    1e-6 3.0e-7 (223, 360, 530 steps, ~90% at order 4-5); BDF2 at 1e-5: 4.9e-6 in
+    673 steps.
+    """
+    _, ref = filling(64, method="bdf2", rtol=1e-10, save_at=[0.1])
+    pr = ref.pressure("c")[-1]
+    errs = []
+    for rtol in (1e-4, 1e-5, 1e-6):
+        _, res = filling(64, rtol=rtol, save_at=[0.1])
+        errs.append(np.abs(res.pressure("c")[-1] - pr).mean() / P0)
+        assert res.stats["method"] == "bdf"
+        assert sum(res.stats["steps_by_order"][2:]) > 0.2 * res.stats["steps"]
+        assert res.mass_balance_error() < 1e-9
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-6
+    _, b2 = filling(64, method="bdf2", rtol=1e-5, save_at=[0.1])
+    assert errs[1] < np.abs(b2.pressure("c")[-1] - pr).mean() / P0

@@ -202,10 +202,13 @@ def test_cascade_closing_times_scale_like_distance_squared():
     assert np.all(np.isfinite(tc)) and np.all(np.diff(tc) > 0)
     c = (tc - t0) / x ** 2
     assert np.max(np.abs(c / c[-1] - 1)) < 0.02
-    # the control front itself: t ~ x^2 to 0.3%
+    # the control front itself: t ~ x^2 to 0.5%. The worst tap is the first (fewest
+    # cells behind its front): 0.64, 0.31, 0.19% at 32, 64, 128 cells per channel, and
+    # 0.29-0.31% at 64 cells for rtol 1e-4..1e-6 with BDF2 and variable-order BDF, so
+    # the deviation is spatial error and 0.5% bounds it at the scene's 64 cells
     ta = np.array([res.events.first("front_reached", f"tap{i}") for i in range(1, n + 1)])
     ca = (ta - t0) / x ** 2
-    assert np.max(np.abs(ca / ca[-1] - 1)) < 3e-3
+    assert np.max(np.abs(ca / ca[-1] - 1)) < 5e-3
     assert res.mass_balance_error() < 1e-9
 
 

@@ -57,8 +57,9 @@ Plan = namedtuple("Plan", [
     "perm", "kl", "ku",                         # band ordering and widths
 ])
 
-#: m: Thomas multipliers; dd: reciprocal pivots; X = T^-1 B; AB, piv: band LU of S.
-LinWork = namedtuple("LinWork", ["m", "dd", "X", "AB", "piv", "z", "rn"])
+#: m: Thomas multipliers; dd: reciprocal pivots; X = (T^-1 B)^T (one row per coupled
+#: column); AB, piv: band LU of S; up: the upper diagonal of T, gathered.
+LinWork = namedtuple("LinWork", ["m", "dd", "X", "AB", "piv", "z", "rn", "up"])
 
 
 def make_plan(indptr, indices, n_cells, n_p, cell_offset) -> Plan:
@@ -136,26 +137,27 @@ def make_work(plan: Plan) -> LinWork:
     n_nodes = plan.n_nodes
     bw = 2 * plan.kl + plan.ku + 1
     return LinWork(m=np.zeros(plan.n_cells), dd=np.zeros(plan.n_cells),
-                   X=np.zeros((plan.n_cells, plan.pos_B.shape[1])),
+                   X=np.zeros((plan.pos_B.shape[1], plan.n_cells)),
                    AB=np.zeros((n_nodes, bw)), piv=np.zeros(n_nodes, np.int64),
-                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes))
+                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes), up=np.zeros(plan.n_cells))
 
 
 @jit
-def _tri_solve(o, e, m, rd, Jd, pos_u, x):
-    """In place: solve the factored tridiagonal of cells o..e-1 (``rd`` = 1/pivots)."""
+def _tri_solve(o, e, m, rd, up, x):
+    """In place: solve the factored tridiagonal of cells o..e-1 (``rd`` = 1/pivots,
+    ``up`` the upper diagonal)."""
     for i in range(o + 1, e):
         x[i] -= m[i] * x[i - 1]
     x[e - 1] *= rd[e - 1]
     for i in range(e - 2, o - 1, -1):
-        x[i] = (x[i] - Jd[pos_u[i]] * x[i + 1]) * rd[i]
+        x[i] = (x[i] - up[i] * x[i + 1]) * rd[i]
 
 
 @jit
 def factor(P, W, Jd, A):
     """Factor the Jacobian with data ``Jd`` over the active set ``A``. Returns a status
     code (0 = ok). Inactive cells are left out; an inactive node gets an identity row."""
-    m, dd, X, AB, piv = W.m, W.dd, W.X, W.AB, W.piv
+    m, dd, X, AB, piv, up = W.m, W.dd, W.X, W.AB, W.piv, W.up
     n_ch = P.ch_off.size - 1
     for c in range(n_ch):
         if A.hi[c] <= A.lo[c]:
@@ -163,26 +165,51 @@ def factor(P, W, Jd, A):
         o = P.ch_off[c] + A.lo[c]
         e = P.ch_off[c] + A.hi[c]
         d = Jd[P.pos_d[o]]
-        bad = not (d != 0.0 and np.isfinite(d))
-        dd[o] = 1.0 / d
+        rd = 1.0 / d
+        dd[o] = rd
         m[o] = 0.0
+        check = rd
         for i in range(o + 1, e):
-            mi = Jd[P.pos_l[i]] * dd[i - 1]
+            mi = Jd[P.pos_l[i]] * rd
             d = Jd[P.pos_d[i]] - mi * Jd[P.pos_u[i - 1]]
-            bad |= not (d != 0.0 and np.isfinite(d))
+            rd = 1.0 / d
             m[i] = mi
-            dd[i] = 1.0 / d
-        if bad:
+            dd[i] = rd
+            check += (d + rd) * 0.0     # a zero or non-finite pivot leaves inf or nan
+        if not np.isfinite(check):
             return SINGULAR_CELL
-        for k in range(P.ch_ncol[c]):
+        for i in range(o, e - 1):
+            up[i] = Jd[P.pos_u[i]]
+        # X = T^-1 B, column by column. A column of B is zero above its first coupled
+        # cell (an end node couples to one end cell), so the forward sweep starts there;
+        # two columns (a channel's two end nodes) share one backward sweep.
+        nk = P.ch_ncol[c]
+        for k in range(nk):
+            Xk = X[k]
+            first = e
             for i in range(o, e):
                 p = P.pos_B[i, k]
-                X[i, k] = Jd[p] if p >= 0 else 0.0
-            for i in range(o + 1, e):
-                X[i, k] -= m[i] * X[i - 1, k]
-            X[e - 1, k] *= dd[e - 1]
+                if p >= 0:
+                    Xk[i] = Jd[p]
+                    if first == e:
+                        first = i
+                else:
+                    Xk[i] = 0.0
+            for i in range(max(first, o) + 1, e):
+                Xk[i] -= m[i] * Xk[i - 1]
+            Xk[e - 1] *= dd[e - 1]
+        k = 0
+        while k + 1 < nk:
+            Xa = X[k]
+            Xb = X[k + 1]
             for i in range(e - 2, o - 1, -1):
-                X[i, k] = (X[i, k] - Jd[P.pos_u[i]] * X[i + 1, k]) * dd[i]
+                Xa[i] = (Xa[i] - up[i] * Xa[i + 1]) * dd[i]
+                Xb[i] = (Xb[i] - up[i] * Xb[i + 1]) * dd[i]
+            k += 2
+        if k < nk:
+            Xk = X[k]
+            for i in range(e - 2, o - 1, -1):
+                Xk[i] = (Xk[i] - up[i] * Xk[i + 1]) * dd[i]
     n = P.n_nodes
     if n == 0:
         return OK
@@ -201,7 +228,7 @@ def factor(P, W, Jd, A):
         val = Jd[P.C_pos[e]]
         r = P.perm[P.C_row[e]]
         for k in range(P.ch_ncol[c]):
-            AB[r, P.perm[P.ch_col[c, k]] - r + kl] -= val * X[i, k]
+            AB[r, P.perm[P.ch_col[c, k]] - r + kl] -= val * X[k, i]
     for j in range(n):
         if A.node_on[j] == 0:
             r = P.perm[j]
@@ -255,7 +282,7 @@ def solve_nodes(P, W, Jd, b, x, A):
         for i in range(o, e):
             x[i] = b[i] if lo <= i < hi else 0.0
         if hi > lo:
-            _tri_solve(lo, hi, W.m, W.dd, Jd, P.pos_u, x)
+            _tri_solve(lo, hi, W.m, W.dd, W.up, x)
     n = P.n_nodes
     if n == 0:
         return
@@ -296,8 +323,9 @@ def back_substitute(P, W, x, A):
         hi = P.ch_off[c] + A.hi[c]
         for k in range(P.ch_ncol[c]):
             xn = x[nc + P.ch_col[c, k]]
+            Xk = W.X[k]
             for i in range(lo, hi):
-                x[i] -= W.X[i, k] * xn
+                x[i] -= Xk[i] * xn
 
 
 @jit

@@ -8,7 +8,7 @@ the similarity solution (``peelnet.reference.Similarity``, shooting, ~1e-11):
   relative to ``p0 * z_f``;
 * front: relative error of the sub-cell front position.
 
-Runs peelnet (BDF2 and implicit Euler) and scipy's ``solve_ivp`` on the same
+Runs peelnet (variable-order BDF, the default; BDF2; implicit Euler) and scipy's ``solve_ivp`` on the same
 finite-volume discretisation (``peers.py``) in two configurations: "compiled" (numba
 right-hand side, exact Jacobian: banded for LSODA, sparse for BDF) and "numpy" (numpy
 right-hand side calling peelnet's compiled gap law, finite-difference Jacobian with
@@ -103,7 +103,7 @@ def main(argv=None):
         ode_np = ChannelODENumpy(n, L, R, A, MU, P0, CONTACT)
         solve_peer(ode, 1e-4, "LSODA", 1e-3, 30.0)   # compile the peer's numba kernel
         for rtol in rtols:
-            for method in ("bdf2", "euler"):
+            for method in ("bdf", "bdf2", "euler"):
                 p, wall, st = run_peelnet(n, rtol, method, repeat=5 if n <= 128 else 3)
                 l1, fe = errors(p, n, ref)
                 rows.append(dict(solver=f"peelnet {method}", cells=n, rtol=rtol, wall=wall,
@@ -156,14 +156,14 @@ def main(argv=None):
             % str(Path(__file__).parent))
     cold, warm = cold_and_warm_import(code)
     res = pn.simulate(network(), T_END, cells=64, save_at=[])
-    fine = [r for r in rows if r["solver"] == "peelnet bdf2"]
+    fine = [r for r in rows if r["solver"] == "peelnet bdf"]
     ns = {r["cells"]: r["ns_per_cell_iteration"] for r in fine if r["rtol"] == 1e-4}
 
     summary = {
         "time_at_error": {str(t): v for t, v in at.items()},
         "ratio_best_scipy_over_peelnet": {str(t): v for t, v in ratios.items()},
         "ratio_best_scipy_over_peelnet_total": {str(t): v for t, v in ratios_total.items()},
-        "ns_per_cell_newton_iteration_bdf2_rtol1e-4": ns,
+        "ns_per_cell_newton_iteration_bdf_rtol1e-4": ns,
         "process_start_cold_s": cold, "process_start_warm_s": warm,
         "in_process_compile_or_cache_load_s": res.stats["compile_time"],
     }
@@ -174,7 +174,7 @@ def main(argv=None):
         print(f"L1 error {t:.0e}: " + ", ".join(f"{s} {at[t][s] * 1e3:.2f} ms" for s in solvers))
         print(f"   -> best scipy / peelnet = {ratios[t]:.1f}x (integration), "
               f"{ratios_total[t]:.1f}x (whole simulate call)")
-    print("ns per cell per Newton iteration (bdf2, rtol 1e-4): " +
+    print("ns per cell per Newton iteration (bdf, rtol 1e-4): " +
           ", ".join(f"N={k}: {v:.0f}" for k, v in ns.items()))
     print(f"process start with a cold numba cache {cold:.1f} s, warm {warm:.1f} s")
     print(f"wrote {path}")
@@ -189,7 +189,7 @@ def plot(rows, at, ratios):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    styles = {"peelnet bdf2": "o-", "peelnet euler": "s--", "peelnet bdf2 (total)": "o:",
+    styles = {"peelnet bdf": "D-", "peelnet bdf (total)": "D:", "peelnet bdf2": "o-", "peelnet euler": "s--", "peelnet bdf2 (total)": "o:",
               "scipy LSODA (compiled)": "^-", "scipy BDF (compiled)": "v-",
               "scipy LSODA (numpy)": "^:", "scipy BDF (numpy)": "v:"}
     for s, st in styles.items():

@@ -204,7 +204,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import cli_sweep
+    from .sweeps import cli_sweep
 
     return cli_sweep(args)
 

@@ -2,7 +2,7 @@
 
 Unknowns, in this order: the cell pressures of every channel (channel by channel, from
 its start node to its end node), then the node pressures that are not prescribed
-(junctions and flow-controlled inlets), then any extra element unknowns (beams).
+(junctions and flow-controlled inlets).
 
 Every pressure the kernels read is addressed by a *slot* in the extended vector
 ``P = [pressure unknowns | prescribed boundary pressures]``. A face joins two slots and
@@ -294,13 +294,9 @@ def discretise(net, cells=64) -> System:
         if node_slot[n] >= n_p:
             raise NetworkError(f"flow inlet {n!r} has no unknown")  # cannot happen
 
-    # ---- extra unknowns (beams) -------------------------------------------------------
-    n_extra = 0
-    if net.beams:
-        from .beam import plan_beams
-
-        n_extra = plan_beams(net, chans, cell_offset, w_all, z_all, n_p, extra)
-    n = n_p + n_extra
+    # beams are one-way coupled (the fluid drives them) and advanced outside the Newton
+    # system (peelnet.beam.BeamRunner): no unknowns here
+    n = n_p
 
     # ---- CSR pattern --------------------------------------------------------------------
     rows, cols = [], []
@@ -317,9 +313,8 @@ def discretise(net, cells=64) -> System:
                 face_entries.append((f, which, r, col))
     rows = [e[2] for e in cell_entries] + [e[2] for e in face_entries]
     cols = [e[3] for e in cell_entries] + [e[3] for e in face_entries]
-    beam_entries = extra.get("beam_pattern", (np.zeros(0, np.int64), np.zeros(0, np.int64)))
-    rows = np.concatenate([np.array(rows, dtype=np.int64), beam_entries[0]])
-    cols = np.concatenate([np.array(cols, dtype=np.int64), beam_entries[1]])
+    rows = np.array(rows, dtype=np.int64)
+    cols = np.array(cols, dtype=np.int64)
     # every unknown gets a diagonal entry (nodes without storage still have one)
     rows = np.concatenate([rows, np.arange(n)])
     cols = np.concatenate([cols, np.arange(n)])
@@ -340,9 +335,6 @@ def discretise(net, cells=64) -> System:
     if face_entries:
         fe = np.array(face_entries, dtype=np.int64)
         face_pos[fe[:, 0], fe[:, 1]] = np.searchsorted(ukey, fe[:, 2] * n + fe[:, 3])
-    if "beam_pattern" in extra:
-        br, bc = beam_entries
-        extra["beam_pos"] = np.searchsorted(ukey, br * n + bc).astype(np.int64)
 
     # A free node joined only by peeling channels takes its Newton update in the potential
     # of its first channel (see stepper._newton); a node on a manifold, a plain update.

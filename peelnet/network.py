@@ -299,6 +299,43 @@ class Network:
 
         add_valve(self, name, channel, span, control, coupling, leak_gap, footprint)
 
+    def add_beam(self, name: str, *, length, height, width, modulus, density,
+                 damping_ratio=0.0, slope_per_pressure=None, segments=(), offset=None,
+                 elements: int = 40, load=0.0) -> None:
+        """Add a clamped-free Euler-Bernoulli beam driven by channel pressures.
+
+        Each ``(edge, x)`` in ``segments`` is a peeling channel whose mean pressure ``p``
+        puts a slope kink ``slope_per_pressure * p`` into the beam at ``x`` from the clamp
+        (one-way coupling: the fluid drives the beam). Positive deflection is the
+        direction a positive pressure bends the beam. See :mod:`peelnet.beam`.
+
+        Parameters
+        ----------
+        length, height, width : float or quantity
+            Beam size (m); ``height`` is the bending thickness.
+        modulus, density : float or quantity
+            Young's modulus (Pa) and density (kg/m^3).
+        damping_ratio : float
+            Viscous damping ratio of the first mode (mass-proportional damping).
+        slope_per_pressure : float, optional
+            ``lambda`` (rad/Pa per segment); ``None`` uses the geometric estimate
+            ``a / (pi r offset)`` of each segment's channel (needs ``offset``).
+        segments : list of (str, float)
+            Channel edges and their positions along the beam (m).
+        offset : float, optional
+            Channel offset from the neutral plane (m), for the default ``lambda``.
+        elements : int
+            Hermite finite elements along the beam.
+        load : float
+            Uniform external transverse load (N/m), positive along positive deflection.
+        """
+        from .beam import add_beam
+
+        add_beam(self, name, length=length, height=height, width=width, modulus=modulus,
+                 density=density, damping_ratio=damping_ratio,
+                 slope_per_pressure=slope_per_pressure, segments=segments, offset=offset,
+                 elements=elements, load=load)
+
     def manifold_conductance(self, name: str) -> float:
         """Poiseuille conductance ``pi R^4 / (8 mu L)`` (m^3/(Pa s)) of a manifold."""
         d = self.edge(name)

@@ -321,6 +321,91 @@ def animate_network(res, path, frames=40, fps=10):
     return path
 
 
+def plot_beam(res, path, name=None):
+    """Deflection of a beam at several times and its tip displacement versus time."""
+    plt = _plt()
+    t, x, w = res.deflection(name)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    cmap = plt.get_cmap("viridis")
+    ks = _time_indices(res, 7)
+    for j, k in enumerate(ks):
+        ax1.plot(x * 1e3, w[k] * 1e3, color=cmap(j / max(len(ks) - 1, 1)),
+                 label=f"t = {t[k]:.3g} s")
+    ax1.set_xlabel("distance from the clamp (mm)")
+    ax1.set_ylabel("deflection (mm)")
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.plot(t, w[:, -1] * 1e3, "k-")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("tip displacement (mm)")
+    ax2.grid(alpha=0.3)
+    fig.suptitle(f"beam {name or next(iter(res.meta['beams']))}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_tip_comparison(results: dict, path):
+    """Tip displacement versus time of several runs (label -> Result), with each run's
+    half-rise time marked (the paper's dry versus pre-pressurised actuator)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, res in results.items():
+        tip = res.tip()
+        th = half_rise_time(res.t, tip)
+        ax.plot(res.t, tip * 1e3, label=f"{label} (half rise {th:.3g} s)")
+        ax.axvline(th, color=ax.lines[-1].get_color(), lw=0.7, ls=":")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("tip displacement (mm)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def half_rise_time(t, y):
+    """Time at which ``y`` first covers half its change from ``y[0]`` to ``y[-1]``
+    (linear interpolation between saved times)."""
+    half = y[0] + 0.5 * (y[-1] - y[0])
+    up = y[-1] >= y[0]
+    hit = np.nonzero(y >= half if up else y <= half)[0]
+    if hit.size == 0 or hit[0] == 0:
+        return float(t[0])
+    k = hit[0]
+    return float(t[k - 1] + (half - y[k - 1]) * (t[k] - t[k - 1]) / (y[k] - y[k - 1]))
+
+
+def animate_beam(res, path, name=None, frames=40, fps=10):
+    """Animated GIF of the beam's deflection."""
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    t, x, w = res.deflection(name)
+    ks = np.unique(np.round(np.linspace(0, t.size - 1, min(frames, t.size))).astype(int))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    lim = max(float(np.max(np.abs(w))), 1e-12) * 1.1e3
+    (line,) = ax.plot(x * 1e3, w[0] * 1e3, "C0-", lw=3)
+    ax.set_xlim(0, x[-1] * 1e3)
+    ax.set_ylim(-0.1 * lim, lim)
+    ax.set_xlabel("distance from the clamp (mm)")
+    ax.set_ylabel("deflection (mm)")
+    ax.grid(alpha=0.3)
+    title = ax.set_title("")
+
+    def update(frame):
+        line.set_ydata(w[ks[frame]] * 1e3)
+        title.set_text(f"t = {t[ks[frame]]:.4g} s")
+        return (line,)
+
+    anim = FuncAnimation(fig, update, frames=len(ks), blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
 def make_all(res, outdir, gif=True, which=True) -> list:
     """Write the standard pictures of ``res`` into ``outdir``; returns the paths."""
     outdir = Path(outdir)
@@ -338,6 +423,10 @@ def make_all(res, outdir, gif=True, which=True) -> list:
         files.append(plot_network(res, outdir / "network.png"))
     if res.valves and ("valves" in names or which is True):
         files.append(plot_valves(res, outdir / "valves.png"))
+    for b in res.meta.get("beams", {}):
+        files.append(plot_beam(res, outdir / f"beam_{b}.png", b))
+        if gif and res.t.size > 2:
+            files.append(animate_beam(res, outdir / f"beam_{b}.gif", b))
     if gif and _stored(res) and res.t.size > 2:
         files.append(animate_network(res, outdir / "network.gif"))
     for extra in res.extra.get("plots", []):

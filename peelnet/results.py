@@ -148,6 +148,30 @@ class Result:
     status: str = "complete"
     extra: dict = field(default_factory=dict)
     valve_c: np.ndarray | None = None   # (n_saved, n_valves, 3): centre p, A, control p
+    series: dict = field(default_factory=dict)   # extra time series, e.g. "beam/<name>"
+
+    # -- beams -------------------------------------------------------------------------
+    def _beam(self, name):
+        beams = self.meta.get("beams", {})
+        if name is None:
+            if len(beams) != 1:
+                raise PeelnetError(f"name the beam: this run has {len(beams)} beams "
+                                   f"({', '.join(beams) or 'none'})")
+            name = next(iter(beams))
+        if name not in beams:
+            raise NetworkError(f"unknown beam {name!r}{_suggest(name, beams)}")
+        return name, np.asarray(beams[name]["x"], float)
+
+    def deflection(self, name: str | None = None):
+        """Deflection field of beam ``name``: ``(t, x, w)`` with ``w[i, j]`` the deflection
+        (m) at time ``t[i]`` and position ``x[j]`` from the clamp (the element nodes)."""
+        name, x = self._beam(name)
+        return self.t, x, self.series[f"beam/{name}"]
+
+    def tip(self, name: str | None = None) -> np.ndarray:
+        """Tip deflection of beam ``name`` at the saved times (m)."""
+        name, _ = self._beam(name)
+        return self.series[f"beam/{name}"][:, -1]
 
     # -- lookup ------------------------------------------------------------------------
     def _channel(self, edge):
@@ -333,7 +357,8 @@ class Result:
             rec.append(self.t[k], None if self.p_cells is None else self.p_cells[k],
                        None if self.a_cells is None else self.a_cells[k], self.node_p[k],
                        self.edge_q[k], self.bvol[k], self.vol[k],
-                       None if self.valve_c is None else self.valve_c[k])
+                       None if self.valve_c is None else self.valve_c[k],
+                       {key: v[k] for key, v in self.series.items()})
         rec.finish(self.status, self.events, self.stats, self.extra)
 
 
@@ -350,6 +375,8 @@ class Recorder:
             [], [], [], [], [], [], []
         self.valve_c = []
         self.n_valves = len(meta.get("valves", {}))
+        self.series_shapes = {f"beam/{k}": (len(v["x"]),) for k, v in meta.get("beams", {}).items()}
+        self.series = {k: [] for k in self.series_shapes}
         self.path = path
         self._h5 = None
         if path is not None:
@@ -383,11 +410,16 @@ class Recorder:
             mk("volume", ())
             if meta.get("valves"):
                 mk("valves/centre", (len(meta["valves"]), 3))
+            for k, shape in self.series_shapes.items():
+                mk(f"series/{k}", shape)
             f.flush()
             self._h5 = f
 
-    def append(self, t, p, a, node_p, edge_q, bvol, vol, valves=None):
+    def append(self, t, p, a, node_p, edge_q, bvol, vol, valves=None, series=None):
         valves = np.zeros((self.n_valves, 3)) if valves is None else np.asarray(valves, float)
+        series = series or {}
+        for k in self.series_shapes:
+            self.series[k].append(np.array(series[k], dtype=float))
         self.valve_c.append(valves)
         self.t.append(float(t))
         if self.store_fields:
@@ -404,6 +436,7 @@ class Recorder:
                      ("boundary/volume", bvol), ("volume", vol)]
             if self.n_valves:
                 items.append(("valves/centre", valves))
+            items += [(f"series/{k}", series[k]) for k in self.series_shapes]
             if self.store_fields:
                 items += [("fields/pressure", p), ("fields/area", a)]
             for name, val in items:
@@ -431,7 +464,9 @@ class Recorder:
             vol=np.array(self.vol, dtype=float),
             events=events if events is not None else EventTable(),
             stats=stats or {}, status=status, extra=extra or {},
-            valve_c=np.array(self.valve_c, dtype=float).reshape(n, self.n_valves, 3))
+            valve_c=np.array(self.valve_c, dtype=float).reshape(n, self.n_valves, 3),
+            series={k: np.array(v, dtype=float).reshape((n,) + self.series_shapes[k])
+                    for k, v in self.series.items()})
 
     def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
         res = self.result(status, events, stats, extra)
@@ -511,6 +546,11 @@ def load(path) -> Result:
         has_fields = "fields/pressure" in f
         if has_fields:
             names += ["fields/pressure", "fields/area"]
+        series_names = []
+        if "series" in f:
+            f["series"].visititems(lambda k, obj: series_names.append(k)
+                                   if hasattr(obj, "shape") else None)
+        names += [f"series/{k}" for k in series_names]
         n = min(f[k].shape[0] for k in names)
         get = lambda k: np.array(f[k][:n])  # noqa: E731
         events = EventTable()
@@ -529,4 +569,5 @@ def load(path) -> Result:
                       bvol=get("boundary/volume"), vol=get("volume"), events=events,
                       stats=stats, status=status, extra=extra,
                       valve_c=get("valves/centre") if "valves/centre" in f else
-                      np.zeros((n, 0, 3)))
+                      np.zeros((n, 0, 3)),
+                      series={k: get(f"series/{k}") for k in series_names})

@@ -86,10 +86,20 @@ def _beam_schema():
             "damping_ratio": ("float", False, 0.0),
             "slope_per_pressure": ("slope_per_pressure", False, None),
             "offset": ("length", False, None), "segments": ("any", False, None),
-            "elements": ("int", False, 40), "load": ("force_per_length", False, 0.0)}
+            "elements": ("int", False, 40), "load": ("force_per_length", False, 0.0),
+            "serpentine": ("any", False, None)}
 
 
 SCHEMA["beam"] = _beam_schema()
+# a serpentine core built inside a [[beam]] table (peelnet.beam.serpentine)
+SCHEMA["serpentine"] = {"inlet": ("str", True, None), "prefix": ("str", False, None),
+                        "segments": ("int", False, 26), "total_length": ("length", True, None),
+                        "segment_length": ("length", False, None),
+                        "radius": ("length", True, None),
+                        "compliance": ("compliance", True, None),
+                        "prewet": ("length", False, 0.0), "start": ("length", False, None),
+                        "law": ("str", False, "full")}
+CHOICES[("serpentine", "law")] = ("full", "thin")
 
 
 @dataclass
@@ -626,6 +636,24 @@ def _build(data: dict, path, text: str) -> Scene:
         where = _element_where("beam", t, i)
         c = convert("beam", t, where)
         name = c.pop("name")
+        serp = c.pop("serpentine", None)
+        if serp is not None:
+            sw = f"{where}.serpentine"
+            _check_keys(serp, "serpentine", sw, ctx)
+            sc = {k: _value(vk, serp[k], k, f"{sw}.{k}", ctx, "serpentine")
+                  for k, (vk, _, _) in SCHEMA["serpentine"].items() if k in serp}
+            if sc["inlet"] not in net.graph.nodes:
+                raise ctx.err(f"{sw}.inlet", f"unknown node {sc['inlet']!r}"
+                              f"{_closest(sc['inlet'], net.graph.nodes)}")
+            from .beam import serpentine
+
+            inlet = sc.pop("inlet")
+            prefix = sc.pop("prefix", None) or f"{name}_"
+            try:
+                segs = serpentine(net, prefix, inlet, beam_length=c["length"], **sc)
+            except NetworkError as exc:
+                raise ctx.err(sw, _strip_item(str(exc))) from None
+            c["segments"] = list(c.get("segments") or []) + segs
         add("beam", lambda **k: net.add_beam(name, **k), c, where)
     try:
         net.validate()

@@ -760,8 +760,16 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
                     target = bps[j]
                     jb = j
                 break
+        # a stop time a hair past t (two nearly equal requested times): a step that short
+        # would put two history nodes almost on top of each other and make the next
+        # step's BDF coefficients huge; move the time (not the state) instead, an
+        # O(1e-6) fraction of the last step
+        if jb < 0 and ist[NHIST] >= 2 and target - t <= 1e-6 * (t - Tn[1]):
+            st[T] = target
+            Tn[0] = target
+            return DONE
         h = min(st[H], fo[DT_MAX])
-        if h < fo[DT_MIN] or h <= 16.0 * 2.2e-16 * max(abs(t), abs(t_stop)) or not h > 0.0:
+        if h < fo[DT_MIN] or h <= 16.0 * 2.2e-16 * abs(t) or not h > 0.0:
             return FAIL_STEP
         ist[CALL_STEPS] += 1
         if t + 1.05 * h >= target:

@@ -54,7 +54,9 @@ class Options:
     mass_tol : float
         ...and the step's global mass defect is below this fraction of the stored volume.
     max_newton : int
-        Newton iterations per step attempt.
+        Newton iterations per step attempt (12: the first step from dry into arrays of
+        3000 or more channels needs 9-12, with the far channels' first cells converging
+        slowly; 8 made those runs fail at t = 0).
     wet_fraction : float
         A cell is wet above ``wet_fraction * pressure scale`` (fronts and events).
     flush : float
@@ -84,7 +86,7 @@ class Options:
     jacobian: str = "fresh"
     newton_tol: float = 0.01
     mass_tol: float = 1e-12
-    max_newton: int = 8
+    max_newton: int = 12
     wet_fraction: float = 1e-6
     flush: float = 1e-30
     steps_per_call: int = 2000
@@ -470,7 +472,7 @@ def _default_save_times(t0, t_end, n=101):
 def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initial="dry",
              save_at=None, fields=True, out=None, progress=False, wall_time=None,
              max_steps=None, options: Options | None = None, scene_text=None,
-             **option_overrides) -> Result:
+             beam_samples: int = 1000, **option_overrides) -> Result:
     """Simulate the network from ``t = 0`` to ``t_end``.
 
     Parameters
@@ -500,6 +502,10 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initia
         Show a tqdm progress bar.
     wall_time, max_steps : float, int, optional
         Stop cleanly (status ``"stopped"``) after this much wall time (s) or steps.
+    beam_samples : int
+        Networks with beams: the beams are advanced (exactly, see :mod:`peelnet.beam`)
+        through at least this many equally spaced times besides the saved ones, with the
+        channel pressures interpolated linearly in between.
     options : Options, optional
         Further step-control options; keyword arguments override its fields.
 
@@ -565,14 +571,33 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initia
     stp.setup_time = t_wall0 - t_setup0
     stp.init(y0, 0.0)
     meta = result_meta(system, stored, float(stp.fo[S.P_WET]))
+    beams = None
+    targets = save
+    if net.beams:
+        from .beam import BeamRunner
+
+        beams = BeamRunner(system)
+        meta["beams"] = beams.meta()
+        n_b = int(beam_samples)
+        if n_b < 1:
+            raise ValueError(f"beam_samples must be >= 1, got {beam_samples!r}")
+        grid = np.linspace(0.0, t_end, n_b + 1)
+        # beam times closer to a save time than a millionth of the spacing are that time
+        near = np.abs(grid[:, None] - save[None, :]).min(axis=1) if save.size * grid.size \
+            < 5e7 else np.full(grid.size, np.inf)
+        targets = np.unique(np.concatenate([save, grid[near > 1e-6 * t_end / n_b]]))
+    save_set = set(save.tolist())
     snap = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
     def record(t):
         P = stp.pressures_ext(stp.y, t)
         p, a, nodep, q, vol, valves = snap(P)
-        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol, valves)
+        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol, valves,
+                   beams.snapshot() if beams is not None else None)
 
+    if beams is not None:
+        beams.start(0.0, stp.pressures_ext(stp.y, 0.0))
     record(0.0)
     bar = None
     if progress:
@@ -605,13 +630,17 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initia
         stp._adaptive = False
     status_text = "complete"
     try:
-        for ts in save[1:]:
+        for ts in targets[1:]:
             status = stp.advance_to(ts, on_budget)
             if status == S.BUDGET:
                 status_text = "stopped"
                 break
             if status != S.DONE:
                 raise _Failure(status)
+            if beams is not None:
+                beams.advance(ts, stp.pressures_ext(stp.y, ts))
+            if ts not in save_set:
+                continue
             record(ts)
             if bar is not None:
                 bar.update(ts - state["last_t"])

@@ -22,6 +22,7 @@ UNITS = {
     "viscosity": "Pa*s",
     "compliance": "m**2/Pa",
     "flow": "m**3/s",
+    "volume": "m**3",
     "modulus": "Pa",
     "density": "kg/m**3",
     "dimensionless": "",

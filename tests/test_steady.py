@@ -143,3 +143,19 @@ def test_thin_gap_flux_formula():
     """The paper's formula itself, from K = a^3 p^3/(48 pi^2 mu r^2)."""
     q = pn.thin_gap_flux(2.0, 1.0, L, R, A, MU)
     assert q == pytest.approx(A ** 3 * 15 / (192 * math.pi ** 2 * R ** 2 * MU * L))
+
+
+def test_steady_only_never_loads_the_transient_machinery():
+    """A steady-only script imports neither the stepper nor its kernels (a fresh process)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, peelnet as pn; net = pn.Network(); net.add_inlet('in', pressure=3e4); "
+            "net.add_outlet('out'); net.add_channel('c', 'in', 'out', length=0.02, "
+            "radius=2.5e-4, compliance=2.11e-12); pn.steady(net); "
+            "print(' '.join(m for m in sys.modules if m.startswith('peelnet.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert "peelnet.steady_state" in out
+    for mod in ("peelnet.stepper", "peelnet.transient", "peelnet.kernels", "peelnet.linalg"):
+        assert mod not in out

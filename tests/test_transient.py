@@ -247,3 +247,22 @@ def test_non_uniform_cells():
     assert res.mass_balance_error() < 1e-9
     uni = pn.simulate(net, 0.05, cells=160)
     assert res.front("c")[-1] == pytest.approx(uni.front("c")[-1], rel=3e-2)
+
+
+@pytest.mark.parametrize("method", ["bdf", "bdf2"])
+def test_nearly_equal_save_times_keep_mass_exact(method):
+    """Two requested times a few ulps apart used to force a ~1e-18 s step whose history
+    node made the next BDF coefficients ~1e14 (mass error 1e-3); the stepper now moves the
+    clock instead of taking such a step."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=3e4)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=0.02, radius=2.5e-4, compliance=2.11e-12)
+    t = np.linspace(0, 0.02, 41)[1:-1]
+    save = np.sort(np.r_[t, np.nextafter(t, 1.0), t * (1 + 1e-12)])
+    res = pn.simulate(net, 0.02, cells=32, method=method, save_at=save)
+    assert res.mass_balance_error() < 1e-10
+    ref = pn.simulate(net, 0.02, cells=32, method=method, save_at=t)
+    k = np.searchsorted(res.t, t)
+    np.testing.assert_allclose(res.pressure("c")[k], ref.pressure("c")[1:-1],
+                               atol=1e-6 * 3e4)

@@ -194,6 +194,31 @@ def discretise(net, cells=64) -> System:
         if u in sealed and v in sealed:
             raise NetworkError(f"channel {ch!r} is sealed at both ends and has no boundary")
 
+    # ---- dead-end manifold trees ---------------------------------------------------------
+    # A junction reached by one manifold only (and, repeatedly, trees of them) carries no
+    # flow, since manifolds store nothing: it is lumped into the node it hangs from (same
+    # unknown). Kept apart, its pair of rows [g, -g; -g, g + eps] would leave a pivot
+    # eps - lost to round-off when eps is a dry channel's conductance (~1e-19 g).
+    pruned, pruned_edges = {}, set()
+    changed = True
+    while changed:
+        changed = False
+        for n, d in g.nodes(data=True):
+            if n in pruned or d["kind"] != "junction" or n in sealed:
+                continue
+            live = [e for e in list(g.in_edges(n, keys=True)) + list(g.out_edges(n, keys=True))
+                    if e[2] not in pruned_edges]
+            if len(live) == 1 and g.edges[live[0]]["kind"] == "manifold":
+                u, v, k = live[0]
+                pruned[n] = v if u == n else u
+                pruned_edges.add(k)
+                changed = True
+
+    def _root(n):
+        while n in pruned:
+            n = pruned[n]
+        return n
+
     # ---- cells ------------------------------------------------------------------------
     widths = [_cell_widths(net.edge(c)["length"], cell_spec(c), c) for c in chans]
     cell_offset = np.zeros(len(chans) + 1, dtype=np.int64)
@@ -206,7 +231,7 @@ def discretise(net, cells=64) -> System:
     dirichlet = [n for n, d in g.nodes(data=True) if d["control"] == "pressure"]
     flows = [n for n, d in g.nodes(data=True) if d["control"] == "flow"]
     free_nodes = [n for n, d in g.nodes(data=True)
-                  if d["control"] != "pressure" and n not in sealed]
+                  if d["control"] != "pressure" and n not in sealed and n not in pruned]
     n_p = n_cells + len(free_nodes)
     node_slot = {}
     for j, n in enumerate(free_nodes):
@@ -216,6 +241,8 @@ def discretise(net, cells=64) -> System:
     for n, (ch, side) in sealed.items():
         c = chans.index(ch)
         node_slot[n] = int(cell_offset[c + 1] - 1 if side == "end" else cell_offset[c])
+    for n in pruned:
+        node_slot[n] = node_slot[_root(n)]
     bnd_index = {n: k for k, n in enumerate(dirichlet + flows)}
 
     # ---- laws (one per channel; valves append their own) -------------------------------
@@ -248,6 +275,9 @@ def discretise(net, cells=64) -> System:
         edge_faces[ch] = (first, len(fL) - 1)
     for m in mans:
         u, v = net.ends(m)
+        if m in pruned_edges:
+            edge_faces[m] = (-1, -1)           # lumped dead end: no face, no flow
+            continue
         edge_faces[m] = (len(fL), len(fL))
         fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(net.edge(m)["length"])
         flaw.append(-1); fcond.append(net.manifold_conductance(m)); fcL.append(-1); fcR.append(-1)
@@ -257,7 +287,7 @@ def discretise(net, cells=64) -> System:
     face_beta = np.zeros(n_faces)
     face_ctrl = np.full(n_faces, -1, dtype=np.int64)
 
-    slot_node = {s: n for n, s in node_slot.items() if n not in sealed}
+    slot_node = {s: n for n, s in node_slot.items() if n not in sealed and n not in pruned}
 
     def bidx(slot):
         n = slot_node.get(int(slot))

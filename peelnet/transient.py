@@ -692,8 +692,61 @@ def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
     h = float(stp.st[S.H])
     msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}; "
            f"last step size {h:.3g} s, worst unknown {where}, last Newton increment "
-           f"{stp.st[S.LAST_DX]:.3g} (error-norm units). The result up to t = "
+           f"{stp.st[S.LAST_DX]:.3g} (error-norm units), largest residual "
+           f"{float(np.max(np.abs(wk.R))) if wk.R.size else 0.0:.3g} m^3. The result up to t = "
            f"{res.t[-1] if res.t.size else 0:.6g} s is attached as .result. Try a smaller "
            f"first_step, a looser rtol, or method='euler'.")
+    if int(stp.ist[S.FAIL_WHERE]) == 1 or stp.t == 0.0:
+        hint = _singular_hint(stp.system.network)
+        if hint:
+            msg += " " + hint
     return SolverError(msg, result=res, time=stp.t, step=h, worst=where,
                        residual=float(np.max(np.abs(wk.R))) if wk.R.size else None)
+
+
+def _singular_hint(net) -> str:
+    """Explain a failed start: nodes tied together by manifolds that reach the rest of
+    the network only through peeling channels. From dry, their common pressure is set
+    by the channels' contact-floor conductance, ~1e-19 of a manifold's, which the node
+    elimination loses to round-off (barely wet channels: Newton cannot start). A fix
+    would eliminate each manifold cluster's common mode apart (summed rows, or
+    GTH-style pivots that keep row excesses); not done yet."""
+    import networkx as nx
+
+    g = net.graph
+    edges = [(u, v, d) for u, v, d in g.edges(data=True)]
+    # dead-end manifold trees are lumped by discretise: leave them out
+    dead, changed = set(), True
+    while changed:
+        changed = False
+        for n, nd in g.nodes(data=True):
+            if n in dead or nd["kind"] != "junction":
+                continue
+            live = [d for u, v, d in edges if n in (u, v) and (v if u == n else u) not in dead]
+            if len(live) == 1 and live[0]["kind"] == "manifold":
+                dead.add(n)
+                changed = True
+    edges = [(u, v, d) for u, v, d in edges if u not in dead and v not in dead]
+    free = {n for n, d in g.nodes(data=True) if d["control"] != "pressure"} - dead
+    man = nx.Graph()
+    man.add_nodes_from(free)
+    man.add_edges_from((u, v) for u, v, d in edges
+                       if d["kind"] == "manifold" and u in free and v in free)
+    for comp in nx.connected_components(man):
+        if len(comp) < 2:
+            continue
+        touching = [d for u, v, d in edges if (u in comp) != (v in comp)
+                    or (u in comp and v in comp and d["kind"] == "channel")]
+        chans = sorted(d["name"] for d in touching if d["kind"] == "channel") \
+            if all("name" in d for d in touching) else []
+        if touching and all(d["kind"] == "channel" for d in touching):
+            names = chans or [k for u, v, k, d in g.edges(keys=True, data=True)
+                              if d in touching]
+            return (f"Likely cause (a known limitation): nodes "
+                    f"{', '.join(map(repr, sorted(comp)))} are joined by manifolds and reach "
+                    f"the rest only through peeling channels ({', '.join(map(repr, names[:6]))}"
+                    f"{' ...' if len(names) > 6 else ''}), whose conductance at a dry or "
+                    f"barely wet start is 1e-19..1e-12 of a manifold's: the node system is "
+                    f"singular to round-off or Newton cannot start. Start from "
+                    f"initial='steady' (the steady solver handles this network).")
+    return ""

@@ -1,0 +1,63 @@
+"""Stress suite, long variants, and the outcome table of issue 6.
+
+Runs every scene of ``tests/stress_scenes.py`` (the tests run short variants) plus the
+pump into a dead end (refused at build time), the 1e6-step long run, and the random
+networks' known limitation; prints and writes the table: outcome, worst mass-balance
+error, worst bound violation (discrete maximum principle, relative to the pressure
+span; with method bdf, which does not guarantee it, and with euler, which does), the
+smallest gap area, and the run time. Writes ``benchmarks/results/stress.json``.
+
+    python benchmarks/stress.py            # ~2 minutes
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent / "tests"))
+
+import peelnet as pn  # noqa: E402
+from stress_scenes import SCENES, long_run, pump_dead_end, run_and_check  # noqa: E402
+
+from _common import footer, write  # noqa: E402
+
+
+def fmt(v, spec=".2g"):
+    return "-" if v is None else (format(v, spec) if isinstance(v, float) else str(v))
+
+
+def main():
+    rows = []
+    scenes = dict(SCENES)
+    scenes["long run 1e6 steps"] = lambda: long_run(1_000_000)
+    for name, build in scenes.items():
+        net, kw, checks = build()
+        row = {"scene": name}
+        for method in ("bdf", "euler"):
+            if method == "euler" and name.startswith("long run"):
+                continue
+            _, out = run_and_check(net, kw, checks, method=kw.get("method", method))
+            row[method] = out
+        rows.append(row)
+        b = row["bdf"]
+        e = row.get("euler", {})
+        print(f"{name:28s} {b['outcome']:11s} mass {fmt(b.get('mass_balance'))}  dmp(bdf) "
+              f"{fmt(b.get('dmp_violation'))}  dmp(euler) {fmt(e.get('dmp_violation'))}  "
+              f"min A {fmt(b.get('min_area'))}  {fmt(b['wall'], '.2f')} s", flush=True)
+    net, kw, _ = pump_dead_end()
+    try:
+        pn.simulate(net, kw["t_end"], cells=kw["cells"])
+        outcome = "ran (unexpected)"
+    except pn.NetworkError as exc:
+        outcome = f"NetworkError: {exc}"
+    rows.append({"scene": "pump into dead end", "bdf": {"outcome": outcome}})
+    print(f"{'pump into dead end':28s} {outcome}")
+    write("stress", {"rows": rows})
+    print(footer())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""Stress suite: every scene of ``stress_scenes`` either runs to a correct answer or stops
+with a typed error; never NaN, a negative gap, a broken mass balance or a hang.
+(``benchmarks/stress.py`` runs longer variants and writes the outcome table.)"""
+
+import math
+import string
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import peelnet as pn
+from netgen import random_network
+from stress_scenes import SCENES, long_run, pump_dead_end, run_and_check
+
+# the slow scenes are covered by benchmarks/stress.py; here each gets a short variant
+FAST = [k for k in SCENES if k not in ("valve slammed 10x", "channels 1 um and 1 m")]
+
+
+@pytest.mark.parametrize("name", FAST)
+def test_stress_scene(name):
+    net, kw, checks = SCENES[name]()
+    res, out = run_and_check(net, kw, checks)
+    assert out["outcome"] == "ok", out
+    assert out["min_area"] > 0.0
+    assert out["mass_balance"] < 1e-9
+    if "dmp" in checks:
+        # BDF orders >= 2 do not keep the maximum principle; the overshoot measured on
+        # these scenes is at most 2e-8 of the pressure span (the 1 Pa -> 1 MPa ramp)
+        assert out["dmp_violation"] < 1e-7
+
+
+@pytest.mark.parametrize("name", ["dry ramp 1 Pa -> 1 MPa", "drain to suction -20 kPa",
+                                  "dry step 1 MPa", "manifold 1e8 x channel"])
+def test_stress_scene_keeps_the_maximum_principle_with_euler(name):
+    net, kw, checks = SCENES[name]()
+    res, out = run_and_check(net, kw, checks, method="euler")
+    assert out["outcome"] == "ok" and out["dmp_violation"] <= 1e-12 and out["mass_balance"] < 1e-9
+
+
+@pytest.mark.parametrize("name", ["dry step 1 Pa", "dry step 1 MPa", "drain to 0",
+                                  "manifold 1e8 x channel", "valve closed at t=0"])
+def test_stress_scene_agrees_with_a_refined_run(name):
+    """Stored volume at the saved times against rtol 1e-7: within 3e-3 of its maximum at
+    the default rtol 1e-4 (measured 1e-5 .. 1e-3 on these scenes; the global error of an
+    adaptive run is a few tens of local tolerances)."""
+    net, kw, checks = SCENES[name]()
+    res, _ = run_and_check(net, kw, checks)
+    ref, _ = run_and_check(net, dict(kw, rtol=1e-7), checks)
+    np.testing.assert_allclose(res.vol, ref.vol, atol=3e-3 * np.max(ref.vol))
+
+
+def test_slammed_valve_short():
+    from stress_scenes import _valve_net
+
+    times, vals = [0.0], [0.0]
+    for k in range(4):
+        t0 = 0.02 + 0.02 * k
+        times += [t0, t0 + 1e-6]
+        vals += [vals[-1], 600e3 if k % 2 == 0 else 0.0]
+    net = _valve_net(pn.Piecewise(times, vals, "linear"))
+    res, out = run_and_check(net, dict(t_end=0.1, cells=24, initial="steady"), {})
+    assert out["outcome"] == "ok" and out["mass_balance"] < 1e-9 and out["min_area"] > 0
+    c = res.closure("v")
+    assert c.max() > 0.99 and c[-1] < 0.01        # shut, and open again at the end
+
+
+def test_mixed_scales_short():
+    """1 um and 1 m channels in one network (cells 1e-8 m .. 1.6e-2 m)."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("j")
+    net.add_outlet("out")
+    net.add_channel("short", "in", "j", length=1e-6, radius=2.5e-4, compliance=2.11e-12)
+    net.add_channel("long", "j", "out", length=1.0, radius=2.5e-4, compliance=2.11e-12)
+    res, out = run_and_check(net, dict(t_end=0.05, cells={"short": 20, "long": 32}), {})
+    assert out["outcome"] == "ok" and out["mass_balance"] < 1e-9
+
+
+def test_dry_manifold_cluster_error_names_nodes():
+    """A pump tied by a manifold to a node that reaches the rest only through dry
+    channels: from dry, the typed error names the cluster and the way out; from the
+    steady state the run works. (A dead-end manifold is lumped and always works.)"""
+    net = pn.Network()
+    net.add_inlet("pump", flow=1e-10)
+    net.add_outlet("out")
+    net.add_channel("c", "pump", "out", length=0.02, radius=2.5e-4, compliance=2.11e-12)
+    net.add_junction("j1")
+    net.add_manifold("m2", "pump", "j1", length=1e-3, radius=1e-3)
+    net.add_channel("c2", "j1", "pump", length=0.02, radius=2.5e-4, compliance=2.11e-12)
+    net.add_junction("dead")
+    net.add_manifold("m3", "pump", "dead", length=1e-3, radius=1e-3)
+    with pytest.raises(pn.SolverError, match="nodes 'j1', 'pump' are joined by manifolds.*"
+                                             "singular to round-off.*initial='steady'"):
+        pn.simulate(net, 0.05, cells=8)
+    res = pn.simulate(net, 0.05, cells=8, initial="steady")
+    assert res.mass_balance_error() < 1e-9
+    np.testing.assert_allclose(res.node_pressure("dead"), res.node_pressure("pump"))
+    assert np.all(res.flow("m3") == 0.0)
+
+
+def test_pump_into_dead_end_is_refused_by_name():
+    """The pressure of a pump into a sealed network grows without bound: the network is
+    refused before anything runs, naming the nodes."""
+    net, kw, _ = pump_dead_end()
+    with pytest.raises(pn.NetworkError, match="no pressure boundary.*'end', 'pump'"):
+        pn.simulate(net, kw["t_end"], cells=kw["cells"])
+    with pytest.raises(pn.NetworkError, match="no pressure boundary"):
+        pn.steady(net)
+
+
+def test_long_run_has_no_mass_drift():
+    """1e5 fixed steps (the benchmark runs 1e6): the mass defect stays at round-off."""
+    net, kw, checks = long_run(100_000)
+    res, out = run_and_check(net, kw, checks)
+    assert out["outcome"] == "ok" and out["steps"] >= 100_000
+    defect = np.abs(res.vol - res.vol[0] - res.bvol.sum(axis=1)) / res.vol.max()
+    assert defect.max() < 1e-9
+    assert out["dmp_violation"] < 1e-7
+
+
+def test_solver_failure_saves_the_partial_result(tmp_path):
+    net = pn.Network()
+    net.add_inlet("in", pressure=3e4)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=0.02, radius=2.5e-4, compliance=2.11e-12)
+    path = tmp_path / "r.h5"
+    with pytest.raises(pn.SolverError) as err:
+        pn.simulate(net, 0.1, cells=16, dt_min=1e-3, first_step=1e-6, out=path,
+                    save_at=[0.05])
+    msg = str(err.value)
+    for part in ("t = ", "last step size", "worst unknown channel 'c' at z =",
+                 "largest residual"):
+        assert part in msg
+    back = pn.load(path)
+    assert back.status == "failed" and back.t[0] == 0.0
+
+
+def test_wall_time_budget_stops_cleanly(tmp_path):
+    net, kw, _ = long_run(10_000_000)
+    res = pn.simulate(net, 1.0, cells=8, fixed_step=1e-7, wall_time=0.5, method="bdf2",
+                      out=tmp_path / "w.h5")
+    assert res.status == "stopped" and 0 < res.stats["t_reached"] < 1.0
+    assert pn.load(tmp_path / "w.h5").status == "stopped"
+
+
+# ------------------------------------------------------------------ property-based tests
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(8, 16), flow_inlet=st.booleans())
+def test_random_networks_steady_and_short_transient(seed, n, flow_inlet):
+    """Every random network solves steadily with balanced nodes, and its short transient
+    from dry either satisfies mass balance and bounds or stops with the typed error for
+    the one known limitation (nodes tied by manifolds reaching the rest only through
+    peeling channels, dry or barely wet; see test_dry_manifold_cluster_error_names_nodes), in which case the same
+    run from the steady state works."""
+    net = random_network(seed, n_channels=n, n_manifolds=2, flow_inlet=flow_inlet)
+    sol = pn.steady(net)
+    qmax = max(abs(sol.flow(e)) for e in net.edges)
+    for j in net.nodes:
+        if net.node(j)["kind"] != "junction":
+            continue
+        qin = sum(sol.flow(e) for e in net.edges if net.ends(e)[1] == j)
+        qout = sum(sol.flow(e) for e in net.edges if net.ends(e)[0] == j)
+        assert abs(qin - qout) <= 1e-12 * qmax
+    try:
+        res = pn.simulate(net, 2e-3, cells=6, save_at=[1e-3])
+    except pn.SolverError as exc:
+        assert "known limitation" in str(exc) and "joined by manifolds" in str(exc)
+        res = pn.simulate(net, 2e-3, cells=6, save_at=[1e-3], initial="steady")
+    assert np.all(np.isfinite(res.p_cells)) and np.all(res.a_cells > 0)
+    assert res.mass_balance_error() < 1e-9
+
+
+SCENE_TEXT = """
+[params]
+p = "30 kPa"
+[[inlet]]
+name = "in"
+pressure = "{p}"
+[[outlet]]
+name = "out"
+[[junction]]
+name = "j"
+[[channel]]
+name = "c1"
+from = "in"
+to = "j"
+length = "20 mm"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+[[manifold]]
+name = "m1"
+from = "j"
+to = "out"
+length = "5 mm"
+radius = "1 mm"
+[[valve]]
+name = "v1"
+channel = "c1"
+span = [0.4, 0.6]
+control = "in"
+coupling = 0.3
+[run]
+t_end = "0.1 s"
+cells = 16
+"""
+
+JUNK = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
+                 st.text(string.ascii_letters + string.digits + " ^*/.-", max_size=12),
+                 st.sampled_from(["20 kPa", "-2 mm", "1 s", "nan mm", "inf Pa", "c1", "in",
+                                  "{p}", "{p * 2}", "{q}", "", "[", "1e400 m"]),
+                 st.lists(st.integers(0, 3), max_size=3), st.booleans())
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_random_scene_mutations_give_a_scene_or_a_scene_error(data):
+    import tomllib
+
+    from peelnet.scene import parse_scene
+
+    doc = tomllib.loads(SCENE_TEXT)
+    for _ in range(data.draw(st.integers(1, 3))):
+        section = data.draw(st.sampled_from(sorted(doc)))
+        node = doc[section]
+        if isinstance(node, list):
+            node = node[data.draw(st.integers(0, len(node) - 1))]
+        key = data.draw(st.sampled_from(sorted(node) + ["extra_key"]))
+        if data.draw(st.booleans()) and key in node:
+            del node[key]
+        else:
+            node[key] = data.draw(JUNK)
+    import tomli_w
+
+    try:
+        text = tomli_w.dumps(doc)
+    except (TypeError, ValueError):
+        return                                    # not representable as TOML
+    try:
+        sc = parse_scene(text, path="mutant.toml")
+    except (pn.SceneError, pn.NetworkError) as exc:
+        assert "mutant.toml" in str(exc)
+        return
+    assert isinstance(sc.network, pn.Network)

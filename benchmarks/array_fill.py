@@ -173,14 +173,24 @@ def part_skip(args):
         kw.update(save_at=[], fields=False)
         t_end = kw.pop("t_end")
         r = {}
+        walls = {True: [], False: []}
+        last = {}
         for active in (True, False):
-            pn.simulate(sc.network, t_end, active_set=active, **kw)
-            w, res = median_time(lambda: pn.simulate(sc.network, t_end, active_set=active,
-                                                     **kw), repeat=n_rep)
-            r["on" if active else "off"] = dict(wall=w, solve=res.stats["solve_time"],
-                                                steps=res.stats["steps"],
-                                                newton=res.stats["newton_iterations"])
+            pn.simulate(sc.network, t_end, active_set=active, **kw)       # warm
+        for _ in range(2 * n_rep + 1):          # interleaved: drift hits both alike
+            for active in (True, False):
+                w, last[active] = median_time(lambda: pn.simulate(
+                    sc.network, t_end, active_set=active, **kw), repeat=1)
+                walls[active].append(w)
+        for active in (True, False):
+            res = last[active]
+            r["on" if active else "off"] = dict(
+                wall=float(np.median(walls[active])), solve=res.stats["solve_time"],
+                steps=res.stats["steps"], newton=res.stats["newton_iterations"],
+                active_cells_mean=res.stats.get("active_cells_mean"))
         r["speedup"] = r["off"]["wall"] / r["on"]["wall"]
+        r["speedup_pairs_median"] = float(np.median(np.array(walls[False]) /
+                                                    np.array(walls[True])))
         out[f"active_set {scene.stem}"] = r
         print(f"active set {scene.stem}: on {r['on']['wall']:.3f} s, off "
               f"{r['off']['wall']:.3f} s -> {r['speedup']:.2f}x", flush=True)

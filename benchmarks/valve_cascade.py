@@ -60,7 +60,7 @@ def main(argv=None):
     rtols = [1e-3, 1e-4] if args.quick else [1e-2, 1e-3, 1e-4, 1e-5]
     for n in cells:
         for rtol in rtols:
-            for method in ("bdf2", "euler"):
+            for method in ("bdf", "bdf2", "euler"):
                 res, total = run(n, rtol, method, repeat=1 if args.quick else 3)
                 tc = closing_times(res)
                 err = float(np.max(np.abs(tc / t_ref - 1)))
@@ -81,7 +81,7 @@ def main(argv=None):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    for method, st in (("bdf2", "o-"), ("euler", "s--")):
+    for method, st in (("bdf", "D-"), ("bdf2", "o-"), ("euler", "s--")):
         for n in cells:
             sel = [r for r in rows if r["method"] == method and r["cells"] == n]
             ax.loglog([r["wall"] for r in sel], [r["error"] for r in sel], st,

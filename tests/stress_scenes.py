@@ -105,15 +105,17 @@ def _valve_net(control):
     return net
 
 
-def valve_slam():
-    """A valve slammed shut and reopened ten times (control steps 0 <-> 10x closing)."""
+def valve_slam(slams=10, cells=48):
+    """A valve slammed shut and reopened ``slams`` times (control steps 0 <-> 10x the
+    closing pressure every 20 ms)."""
     times, vals = [0.0], [0.0]
-    for k in range(10):
+    for k in range(slams):
         t0 = 0.02 + 0.02 * k
         times += [t0, t0 + 1e-6]
         vals += [vals[-1], 600e3 if k % 2 == 0 else 0.0]
     sched = pn.Piecewise(times, vals, "linear")
-    return _valve_net(sched), dict(t_end=0.25, cells=48, initial="steady"), dict()
+    return _valve_net(sched), dict(t_end=0.02 * slams + 0.05, cells=cells,
+                                   initial="steady"), dict()
 
 
 def valve_closed_at_start():

@@ -182,11 +182,10 @@ def test_dry_fill_bends_the_beam_toward_the_static_tip():
 
 
 def test_prepressurised_actuator_responds_faster_than_dry():
+    from peelnet.plot import half_rise_time
+
     def half_time(res):
-        tip, t = res.tip(), res.t
-        half = tip[0] + 0.5 * (tip[-1] - tip[0])
-        k = int(np.argmax(tip >= half))
-        return t[k - 1] + (half - tip[k - 1]) * (t[k] - t[k - 1]) / (tip[k] - tip[k - 1])
+        return half_rise_time(res.t, res.tip())
 
     save = np.linspace(0, 40, 201)
     dry, _ = _actuator(2e4, segments=3, total=0.12)

@@ -52,15 +52,10 @@ def test_stress_scene_agrees_with_a_refined_run(name):
 
 
 def test_slammed_valve_short():
-    from stress_scenes import _valve_net
+    from stress_scenes import valve_slam
 
-    times, vals = [0.0], [0.0]
-    for k in range(4):
-        t0 = 0.02 + 0.02 * k
-        times += [t0, t0 + 1e-6]
-        vals += [vals[-1], 600e3 if k % 2 == 0 else 0.0]
-    net = _valve_net(pn.Piecewise(times, vals, "linear"))
-    res, out = run_and_check(net, dict(t_end=0.1, cells=24, initial="steady"), {})
+    net, kw, checks = valve_slam(slams=4, cells=24)
+    res, out = run_and_check(net, kw, checks)
     assert out["outcome"] == "ok" and out["mass_balance"] < 1e-9 and out["min_area"] > 0
     c = res.closure("v")
     assert c.max() > 0.99 and c[-1] < 0.01        # shut, and open again at the end

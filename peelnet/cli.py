@@ -185,6 +185,9 @@ def cmd_run(args) -> int:
               f"{st['jacobians']} Jacobians; wall {_fmt_time(st['wall_time'])} "
               f"(compile/cache load {_fmt_time(st['compile_time'])}); mass-balance error "
               f"{st['mass_balance_error']:.1e}")
+        for b in res.meta.get("beams", {}):
+            tip = res.tip(b)
+            print(f"beam {b!r}: tip {1e3 * tip[0]:.4g} mm -> {1e3 * tip[-1]:.4g} mm")
         if len(res.events):
             print(f"events: {len(res.events)} (first: {res.events[0].kind} "
                   f"{res.events[0].element} at {res.events[0].time:.4g} s)")

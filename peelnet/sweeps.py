@@ -138,7 +138,7 @@ def _evaluate(spec):
     if callable(src):
         built = src(**case)
         net = built.network if hasattr(built, "network") else built
-        run = dict(built.run) if hasattr(built, "run") else {}
+        run = built.simulate_kwargs() if hasattr(built, "simulate_kwargs") else {}
     else:
         sc = pn.load_scene(src, overrides=case)
         net, run = sc.network, sc.simulate_kwargs()
@@ -294,7 +294,9 @@ def sweep(scene, params: dict, *, samples: int | None = None, seed: int = 0,
                 done[r["id"]] = r
     specs, rows = [], {}
     for i, c in enumerate(cases):
-        cid = _case_id({"case": c, "mode": mode, "t_end": t_end})
+        source = scene if isinstance(scene, str) else \
+            f"{getattr(scene, '__module__', '')}.{getattr(scene, '__qualname__', repr(scene))}"
+        cid = _case_id({"case": c, "mode": mode, "t_end": t_end, "scene": source})
         if cid in done:
             rows[i] = dict(done[cid], case=i)
             continue

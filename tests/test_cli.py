@@ -43,6 +43,10 @@ def test_every_shipped_scene_runs_and_writes_its_files(scene, tmp_path, capsys):
             assert (tmp_path / f).stat().st_size > 1000, f
     if sc.output.get("gif", True):
         assert (tmp_path / "network.gif").stat().st_size > 1000
+    for b in sc.network.beams:
+        assert f"beam {b!r}: tip" in out.out
+        assert (tmp_path / f"beam_{b}.png").stat().st_size > 1000
+        np.testing.assert_array_equal(res.tip(b), res.deflection(b)[2][:, -1])
     assert "done (complete)" in out.out and "mass-balance error" in out.out
 
 

@@ -149,3 +149,18 @@ def test_fit_compliance_round_trip_with_noise():
         pn.fit_compliance([1.0, 2.0], [1.0, 2.0], L, r)
     with pytest.raises(ValueError, match="expected a pressure"):
         pn.fit_compliance(["1 mm"] * 3, [1, 2, 3], L, r)
+
+
+def test_builder_sweep_and_cases_keyed_by_scene(tmp_path, SINGLE):
+    """A builder returning a Scene runs with its run settings; a different scene in the
+    same folder is not mistaken for finished cases."""
+    def build(p_in):
+        return pn.parse_scene(SCENE_TEXT.replace('"30 kPa"', f'"{p_in}"'))
+
+    res = pn.sweep(build, {"p_in": ["20 kPa", "30 kPa"]}, mode="steady", out=tmp_path,
+                   workers=0)
+    assert not res.failed and res.skipped == 0
+    direct = pn.sweep(SINGLE, {"params.p_in": ["20 kPa", "30 kPa"]}, mode="steady",
+                      out=tmp_path, workers=0)
+    assert direct.skipped == 0
+    np.testing.assert_allclose(direct.column("q_c1"), res.column("q_c1"), rtol=1e-12)

@@ -155,6 +155,32 @@ def _cell_widths(length: float, spec, name: str) -> np.ndarray:
     return w * (length / w.sum())
 
 
+def dead_end_manifolds(g, skip=()):
+    """Junctions reached by one manifold only, and repeatedly trees of them:
+    ``({node: node it hangs from}, {manifold names})``.
+
+    They carry no flow (manifolds store nothing), so :func:`discretise` lumps each into
+    the node it hangs from (same unknown). Kept apart, the pair of rows
+    ``[g, -g; -g, g + eps]`` would leave a pivot ``eps``, lost to round-off when ``eps``
+    is a dry channel's conductance (~1e-19 g).
+    """
+    pruned, pruned_edges = {}, set()
+    changed = True
+    while changed:
+        changed = False
+        for n, d in g.nodes(data=True):
+            if n in pruned or d["kind"] != "junction" or n in skip:
+                continue
+            live = [e for e in list(g.in_edges(n, keys=True)) + list(g.out_edges(n, keys=True))
+                    if e[2] not in pruned_edges]
+            if len(live) == 1 and g.edges[live[0]]["kind"] == "manifold":
+                u, v, k = live[0]
+                pruned[n] = v if u == n else u
+                pruned_edges.add(k)
+                changed = True
+    return pruned, pruned_edges
+
+
 def discretise(net, cells=64) -> System:
     """Discretise ``net`` (validated first).
 
@@ -194,25 +220,8 @@ def discretise(net, cells=64) -> System:
         if u in sealed and v in sealed:
             raise NetworkError(f"channel {ch!r} is sealed at both ends and has no boundary")
 
-    # ---- dead-end manifold trees ---------------------------------------------------------
-    # A junction reached by one manifold only (and, repeatedly, trees of them) carries no
-    # flow, since manifolds store nothing: it is lumped into the node it hangs from (same
-    # unknown). Kept apart, its pair of rows [g, -g; -g, g + eps] would leave a pivot
-    # eps - lost to round-off when eps is a dry channel's conductance (~1e-19 g).
-    pruned, pruned_edges = {}, set()
-    changed = True
-    while changed:
-        changed = False
-        for n, d in g.nodes(data=True):
-            if n in pruned or d["kind"] != "junction" or n in sealed:
-                continue
-            live = [e for e in list(g.in_edges(n, keys=True)) + list(g.out_edges(n, keys=True))
-                    if e[2] not in pruned_edges]
-            if len(live) == 1 and g.edges[live[0]]["kind"] == "manifold":
-                u, v, k = live[0]
-                pruned[n] = v if u == n else u
-                pruned_edges.add(k)
-                changed = True
+    # ---- dead-end manifold trees (lumped into the node they hang from) ---------------
+    pruned, pruned_edges = dead_end_manifolds(g, skip=sealed)
 
     def _root(n):
         while n in pruned:

@@ -25,6 +25,7 @@ import hashlib
 import itertools
 import json
 import math
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -393,7 +394,7 @@ def cli_sweep(args) -> int:
     res = sweep(str(scene), params, samples=args.samples, seed=args.seed,
                 mode="steady" if args.steady else "transient", t_end=args.t_end, out=out,
                 h5=args.h5, workers=args.workers, scheduler=args.scheduler,
-                progress=not getattr(args, "quiet", False))
+                progress=sys.stderr.isatty() and not getattr(args, "quiet", False))
     print(f"{len(res)} cases ({res.skipped} already done, {len(res.failed)} failed) -> "
           f"{res.path}")
     for r in res.failed[:10]:

@@ -713,35 +713,24 @@ def _singular_hint(net) -> str:
     GTH-style pivots that keep row excesses); not done yet."""
     import networkx as nx
 
+    from .discretise import dead_end_manifolds
+
     g = net.graph
-    edges = [(u, v, d) for u, v, d in g.edges(data=True)]
-    # dead-end manifold trees are lumped by discretise: leave them out
-    dead, changed = set(), True
-    while changed:
-        changed = False
-        for n, nd in g.nodes(data=True):
-            if n in dead or nd["kind"] != "junction":
-                continue
-            live = [d for u, v, d in edges if n in (u, v) and (v if u == n else u) not in dead]
-            if len(live) == 1 and live[0]["kind"] == "manifold":
-                dead.add(n)
-                changed = True
-    edges = [(u, v, d) for u, v, d in edges if u not in dead and v not in dead]
-    free = {n for n, d in g.nodes(data=True) if d["control"] != "pressure"} - dead
+    dead, _ = dead_end_manifolds(g)
+    edges = [(u, v, k, d) for u, v, k, d in g.edges(keys=True, data=True)
+             if u not in dead and v not in dead]
+    free = {n for n, d in g.nodes(data=True) if d["control"] != "pressure"} - set(dead)
     man = nx.Graph()
     man.add_nodes_from(free)
-    man.add_edges_from((u, v) for u, v, d in edges
+    man.add_edges_from((u, v) for u, v, _, d in edges
                        if d["kind"] == "manifold" and u in free and v in free)
     for comp in nx.connected_components(man):
         if len(comp) < 2:
             continue
-        touching = [d for u, v, d in edges if (u in comp) != (v in comp)
+        touching = [(k, d) for u, v, k, d in edges if (u in comp) != (v in comp)
                     or (u in comp and v in comp and d["kind"] == "channel")]
-        chans = sorted(d["name"] for d in touching if d["kind"] == "channel") \
-            if all("name" in d for d in touching) else []
-        if touching and all(d["kind"] == "channel" for d in touching):
-            names = chans or [k for u, v, k, d in g.edges(keys=True, data=True)
-                              if d in touching]
+        if touching and all(d["kind"] == "channel" for _, d in touching):
+            names = sorted(k for k, _ in touching)
             return (f"Likely cause (a known limitation): nodes "
                     f"{', '.join(map(repr, sorted(comp)))} are joined by manifolds and reach "
                     f"the rest only through peeling channels ({', '.join(map(repr, names[:6]))}"

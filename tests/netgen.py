@@ -59,3 +59,38 @@ def random_network(seed: int, n_channels: int = 20, n_manifolds: int = 4, flow_i
             net.add_manifold(f"m{e}", u, v, length=float(rng.uniform(5e-3, 20e-3)),
                              radius=float(rng.uniform(0.5e-3, 1e-3)))
     return net
+
+
+#: A small valid scene (inlet, channel, junction, manifold, outlet) for scene tests.
+BASE_SCENE = """
+[network]
+viscosity = "1 mPa*s"
+
+[[inlet]]
+name = "in"
+pressure = "30 kPa"
+
+[[outlet]]
+name = "out"
+
+[[junction]]
+name = "j"
+
+[[channel]]
+name = "c1"
+from = "in"
+to = "j"
+length = "20 mm"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+
+[[manifold]]
+name = "m1"
+from = "j"
+to = "out"
+length = "10 mm"
+radius = "1 mm"
+
+[run]
+t_end = "0.1 s"
+"""

@@ -7,43 +7,13 @@ import numpy as np
 import pytest
 
 import peelnet as pn
+from netgen import BASE_SCENE
 from peelnet.errors import SceneError
 from peelnet.scene import load_scene, parse_scene, save_scene
 
 NETWORKS = Path(__file__).resolve().parent.parent / "networks"
 
-BASE = """
-[network]
-viscosity = "1 mPa*s"
-
-[[inlet]]
-name = "in"
-pressure = "30 kPa"
-
-[[outlet]]
-name = "out"
-
-[[junction]]
-name = "j"
-
-[[channel]]
-name = "c1"
-from = "in"
-to = "j"
-length = "20 mm"
-radius = "0.25 mm"
-compliance = "2.11 mm^2/MPa"
-
-[[manifold]]
-name = "m1"
-from = "j"
-to = "out"
-length = "10 mm"
-radius = "1 mm"
-
-[run]
-t_end = "0.1 s"
-"""
+BASE = BASE_SCENE
 
 
 def test_units_and_defaults():

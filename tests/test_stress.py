@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import peelnet as pn
-from netgen import random_network
+from netgen import BASE_SCENE, random_network
 from stress_scenes import SCENES, long_run, pump_dead_end, run_and_check
 
 # the slow scenes are covered by benchmarks/stress.py; here each gets a short variant
@@ -168,38 +168,16 @@ def test_random_networks_steady_and_short_transient(seed, n, flow_inlet):
     assert res.mass_balance_error() < 1e-9
 
 
-SCENE_TEXT = """
+SCENE_TEXT = BASE_SCENE.replace('pressure = "30 kPa"', 'pressure = "{p}"') + """
 [params]
 p = "30 kPa"
-[[inlet]]
-name = "in"
-pressure = "{p}"
-[[outlet]]
-name = "out"
-[[junction]]
-name = "j"
-[[channel]]
-name = "c1"
-from = "in"
-to = "j"
-length = "20 mm"
-radius = "0.25 mm"
-compliance = "2.11 mm^2/MPa"
-[[manifold]]
-name = "m1"
-from = "j"
-to = "out"
-length = "5 mm"
-radius = "1 mm"
+
 [[valve]]
 name = "v1"
 channel = "c1"
 span = [0.4, 0.6]
 control = "in"
 coupling = 0.3
-[run]
-t_end = "0.1 s"
-cells = 16
 """
 
 JUNK = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),

@@ -164,3 +164,15 @@ def test_builder_sweep_and_cases_keyed_by_scene(tmp_path, SINGLE):
                       out=tmp_path, workers=0)
     assert direct.skipped == 0
     np.testing.assert_allclose(direct.column("q_c1"), res.column("q_c1"), rtol=1e-12)
+
+
+def test_sweep_keeps_a_result_file_per_case_when_asked(tmp_path, SINGLE):
+    res = pn.sweep(SINGLE, {"params.p_in": ["20 kPa", "30 kPa"]}, t_end=0.005, out=tmp_path,
+                   h5=True, workers=0)
+    assert not res.failed
+    files = sorted((tmp_path / "cases").glob("*.h5"))
+    assert len(files) == 2
+    for r in res.rows:
+        back = pn.load(tmp_path / "cases" / f"{r['id']}.h5")
+        assert back.status == "complete"
+        assert back.flow("c1", "end")[-1] == pytest.approx(r["q_c1"], rel=1e-12)

@@ -364,12 +364,10 @@ def discretise(net, cells=64) -> System:
     indptr = np.cumsum(indptr)
     indices = (ukey % n).astype(np.int64)
 
-    def pos(r, c):
-        return int(np.searchsorted(ukey, r * n + c))
-
     cell_pos = np.full((n_cells, 2), -1, dtype=np.int64)
-    for i, which, r, c in cell_entries:
-        cell_pos[i, which] = pos(r, c)
+    if cell_entries:
+        ce = np.array(cell_entries, dtype=np.int64)
+        cell_pos[ce[:, 0], ce[:, 1]] = np.searchsorted(ukey, ce[:, 2] * n + ce[:, 3])
     face_pos = np.full((n_faces, 6), -1, dtype=np.int64)
     if face_entries:
         fe = np.array(face_entries, dtype=np.int64)

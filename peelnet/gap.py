@@ -30,6 +30,7 @@ formulas, and the tests compare them.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -368,6 +369,13 @@ def thin_gap_flux(p_u, p_v, length, radius, compliance, viscosity):
         192.0 * math.pi ** 2 * radius ** 2 * viscosity * length)
 
 
+@functools.lru_cache(maxsize=4096)
+def _I_u_cached(uc: float) -> float:
+    """``I_u`` at a contact floor (one value per distinct law: arrays of 10^4 identical
+    channels ask for it 2 x 10^4 times while discretising)."""
+    return float(I_u(uc))
+
+
 @dataclass(frozen=True)
 class GapLaw:
     """The gap law of one channel (SI units).
@@ -455,7 +463,7 @@ class GapLaw:
     def Ic(self):
         if self.thin:
             return self.Uc ** 4 / 24.0
-        return float(I_u(self.Uc))
+        return _I_u_cached(float(self.Uc))
 
     def constants(self):
         """``(U0, alpha, Uc, Jc, Ic, kcoef, pir2, thin)`` as the compiled kernels use them."""

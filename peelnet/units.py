@@ -78,13 +78,35 @@ def to_si(value, quantity: str, what: str, error: Callable[[str], Exception] = V
     if isinstance(value, numbers.Real):
         return float(value)
     if isinstance(value, str):
-        import pint
+        # scene files repeat the same strings thousands of times ("20 mm" in a 10^4
+        # channel array): parse each (string, quantity) once; errors are not cached
+        hit = _STR_CACHE.get((value, quantity))
+        if hit is not None:
+            return hit
+        out = _str_to_si(value, quantity, what, error)
+        if len(_STR_CACHE) > 65536:
+            _STR_CACHE.clear()
+        _STR_CACHE[(value, quantity)] = out
+        return out
+    return _quantity_to_si(value, quantity, what, error)
 
-        try:
-            value = ureg().Quantity(value)
-        except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError,
-                ValueError, AttributeError, TypeError, SyntaxError) as exc:
-            raise error(f"{what}: cannot read {value!r} as a quantity ({exc})") from None
+
+_STR_CACHE: dict = {}
+
+
+def _str_to_si(value, quantity, what, error):
+    import pint
+
+    try:
+        q = ureg().Quantity(value)
+    except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError,
+            ValueError, AttributeError, TypeError, SyntaxError) as exc:
+        raise error(f"{what}: cannot read {value!r} as a quantity ({exc})") from None
+    return _quantity_to_si(q, quantity, what, error)
+
+
+def _quantity_to_si(value, quantity, what, error):
+    unit = UNITS[quantity]
     if _is_quantity(value):
         import pint
 

@@ -189,3 +189,16 @@ def test_schedule_kernel_matches_python():
             for left in (True, False):
                 assert schedule_value(offs, s.times, s.left, s.right, 0, t, left) == \
                     pytest.approx(table_value(s.times, s.left, s.right, t, left), rel=1e-15)
+
+
+def test_unit_strings_parsed_once_but_errors_name_each_caller():
+    from peelnet.units import _STR_CACHE, to_si
+
+    assert to_si("20 mm", "length", "a") == pytest.approx(0.02)
+    assert ("20 mm", "length") in _STR_CACHE
+    assert to_si("20 mm", "length", "b") == pytest.approx(0.02)
+    for what in ("x.length", "y.length"):          # a bad string is never cached
+        with pytest.raises(ValueError, match=rf"^{what}: expected a length"):
+            to_si("20 kPa", "length", what)
+    with pytest.raises(ValueError, match=r"^z: expected a pressure"):
+        to_si("20 mm", "pressure", "z")              # same string, other quantity

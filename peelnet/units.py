@@ -95,17 +95,26 @@ _STR_CACHE: dict = {}
 
 
 def _str_to_si(value, quantity, what, error):
-    import pint
-
     try:
         q = ureg().Quantity(value)
-    except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError,
-            ValueError, AttributeError, TypeError, SyntaxError) as exc:
-        raise error(f"{what}: cannot read {value!r} as a quantity ({exc})") from None
-    return _quantity_to_si(q, quantity, what, error)
+    except Exception as exc:  # noqa: BLE001 - pint's parser raises many kinds on junk
+        # ('0/0' ZeroDivisionError, '/' AssertionError, ...): all mean "cannot read"
+        reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise error(f"{what}: cannot read {value!r} as a quantity ({reason})") from None
+    return _quantity_to_si(q, quantity, what, error, text=value)
 
 
-def _quantity_to_si(value, quantity, what, error):
+def _shown(value, text=None) -> str:
+    """How an input appears in a message: the user's own string when there was one."""
+    if text is not None:
+        return text
+    try:
+        return f"{value:~P}"
+    except Exception:  # noqa: BLE001 - a quantity pint cannot print (huge integers)
+        return f"a {type(value).__name__}"
+
+
+def _quantity_to_si(value, quantity, what, error, text=None):
     unit = UNITS[quantity]
     if _is_quantity(value):
         import pint
@@ -116,9 +125,9 @@ def _quantity_to_si(value, quantity, what, error):
             return float(value.to(unit).magnitude)
         except pint.errors.DimensionalityError:
             raise error(f"{what}: expected a {quantity} (in {unit or 'dimensionless'}), "
-                        f"got {value:~P} which is {value.dimensionality}") from None
-        except (TypeError, ValueError) as exc:
-            raise error(f"{what}: cannot use {value!r}: {exc}") from None
+                        f"got {_shown(value, text)} which is {value.dimensionality}") from None
+        except (TypeError, ValueError, ArithmeticError) as exc:
+            raise error(f"{what}: cannot use {_shown(value, text)}: {exc}") from None
     if hasattr(value, "__float__") and not hasattr(value, "__len__"):
         try:
             return float(value)

@@ -202,3 +202,7 @@ def test_unit_strings_parsed_once_but_errors_name_each_caller():
             to_si("20 kPa", "length", what)
     with pytest.raises(ValueError, match=r"^z: expected a pressure"):
         to_si("20 mm", "pressure", "z")              # same string, other quantity
+    # junk that makes pint's parser raise other exceptions is still a named ValueError
+    for junk in ("0/0", "/", "(", "mm mm /", "2**100000 m"):
+        with pytest.raises(ValueError, match=r"^w: cannot (read|use)"):
+            to_si(junk, "length", "w")

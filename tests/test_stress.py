@@ -183,7 +183,8 @@ coupling = 0.3
 JUNK = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
                  st.text(string.ascii_letters + string.digits + " ^*/.-", max_size=12),
                  st.sampled_from(["20 kPa", "-2 mm", "1 s", "nan mm", "inf Pa", "c1", "in",
-                                  "{p}", "{p * 2}", "{q}", "", "[", "1e400 m"]),
+                                  "{p}", "{p * 2}", "{q}", "", "[", "1e400 m", "0/0", "/",
+                                  "(", "m**m", "2**100000 m", "mm mm /"]),
                  st.lists(st.integers(0, 3), max_size=3), st.booleans())
 
 

@@ -51,7 +51,17 @@ Kern = namedtuple("Kern", [
     # of the end nodes (-1: sealed) and their free-node index (-1: prescribed or sealed)
     "ch_off", "ch_face0", "ch_hasu", "ch_hasv", "ch_fixed", "ch_uslot", "ch_vslot",
     "ch_ujn", "ch_vjn", "lin_faces", "node_lin", "cell_Vdry",
+    # manifolds inside a floating manifold cluster (see floating_clusters): their
+    # Jacobian entries are left to the linear solver, which keeps the cluster's common
+    # mode apart (1) or not (0)
+    "face_clu",
 ])
+
+#: A cluster of nodes joined by manifolds counts as *floating* when its manifold
+#: conductance to prescribed-pressure nodes is below this fraction of its largest
+#: internal one: its common pressure is then set by the (possibly ~1e-19 times weaker)
+#: peeling channels around it, and the node solve keeps that common mode apart.
+FLOATING_ANCHOR = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +106,7 @@ class System:
     manifolds: list
     edge_faces: dict            # edge name -> (first face, last face) indices
     sealed: dict                # sealed node -> (channel, "start"|"end")
+    clusters: list = field(default_factory=list)   # floating manifold clusters (node idx)
     extra: dict = field(default_factory=dict)
 
     # -- convenience -------------------------------------------------------------------
@@ -179,6 +190,61 @@ def dead_end_manifolds(g, skip=()):
                 pruned_edges.add(k)
                 changed = True
     return pruned, pruned_edges
+
+
+def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
+    """Clusters of free nodes joined by manifolds whose common pressure is not pinned
+    by a manifold to a prescribed-pressure node.
+
+    Such a cluster's rows are ``g (p_i - p_j) + eps_i`` with ``eps`` the conductance of
+    the peeling channels around it -- ~1e-19 g when they are dry. Assembled as
+    ``g + eps`` the diagonal loses ``eps`` to round-off and the common mode becomes
+    singular; :mod:`peelnet.linalg` therefore sums the cluster's rows (where the
+    manifold terms cancel exactly) and solves for the common pressure apart.
+
+    Returns ``(clusters, faces)``: a list of member lists (free-node indices, sorted) and
+    the boolean mask of the manifold faces inside them.
+    """
+    n_nodes = n_p - n_cells
+    parent = list(range(n_nodes))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    lin = np.flatnonzero(face_law < 0)
+    internal = np.zeros(face_L.size, dtype=bool)
+    for f in lin:
+        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
+        if 0 <= a < n_nodes and 0 <= b < n_nodes:
+            internal[f] = True
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                parent[ra] = rb
+    g_in, g_anchor, members = {}, {}, {}
+    for f in lin:
+        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
+        if internal[f]:
+            r = find(a)
+            g_in[r] = max(g_in.get(r, 0.0), float(face_cond[f]))
+        else:
+            for x, y in ((a, b), (b, a)):
+                if 0 <= x < n_nodes and not 0 <= y < n_nodes and y + n_cells >= n_p:
+                    r = find(x)
+                    g_anchor[r] = g_anchor.get(r, 0.0) + float(face_cond[f])
+    for j in range(n_nodes):
+        members.setdefault(find(j), []).append(j)
+    clusters = [sorted(m) for r, m in members.items()
+                if len(m) > 1 and g_anchor.get(r, 0.0) < FLOATING_ANCHOR * g_in.get(r, 0.0)]
+    in_cluster = np.zeros(n_nodes, dtype=bool)
+    for m in clusters:
+        in_cluster[m] = True
+    faces = np.zeros(face_L.size, dtype=bool)
+    for f in np.flatnonzero(internal):
+        faces[f] = in_cluster[int(face_L[f]) - n_cells]
+    return clusters, faces
 
 
 def discretise(net, cells=64) -> System:
@@ -424,6 +490,10 @@ def discretise(net, cells=64) -> System:
     pir2 = np.array([l.pir2 for l in laws], dtype=float)
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
+    face_cond_a = np.array(fcond, dtype=float)
+    clusters, clu_faces = floating_clusters(face_L, face_R, np.array(flaw, dtype=np.int64),
+                                            face_cond_a, n_cells, n_p)
+
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
         law_U0=lawc[:, 0].copy(), law_alpha=lawc[:, 1].copy(), law_Uc=lawc[:, 2].copy(),
@@ -432,7 +502,7 @@ def discretise(net, cells=64) -> System:
         law_Ul=law_Ul, law_fc=np.ascontiguousarray(law_fc), law_PD=law_PD,
         cell_law=cell_law, cell_w=w_all.copy(), cell_beta=cell_beta, cell_ctrl=cell_ctrl,
         face_L=face_L, face_R=face_R, face_d=np.array(fd, dtype=float),
-        face_law=np.array(flaw, dtype=np.int64), face_cond=np.array(fcond, dtype=float),
+        face_law=np.array(flaw, dtype=np.int64), face_cond=face_cond_a,
         face_beta=face_beta, face_ctrl=face_ctrl, face_cL=fcL_a, face_cR=fcR_a,
         face_bL=face_bL, face_bR=face_bR, src_row=src_row,
         cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
@@ -440,14 +510,14 @@ def discretise(net, cells=64) -> System:
         ch_off=np.asarray(cell_offset, dtype=np.int64), ch_face0=ch_face0, ch_hasu=ch_hasu,
         ch_hasv=ch_hasv, ch_fixed=ch_fixed, ch_uslot=ch_uslot, ch_vslot=ch_vslot,
         ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,
-        cell_Vdry=cell_Vdry,
+        cell_Vdry=cell_Vdry, face_clu=clu_faces.astype(np.int64),
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,
                   indices=indices, channels=chans, cell_offset=cell_offset, z=z_all, w=w_all,
                   laws=laws, node_slot=node_slot, free_nodes=free_nodes, dirichlet=dirichlet,
                   flows=flows, schedules=schedules, manifolds=mans, edge_faces=edge_faces,
-                  sealed=sealed, extra=extra)
+                  sealed=sealed, clusters=clusters, extra=extra)
 
 
 def has_callable_schedules(system: System) -> bool:

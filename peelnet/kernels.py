@@ -371,7 +371,8 @@ def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
             bflux[K.face_bL[f]] += flux
         if K.face_bR[f] >= 0:
             bflux[K.face_bR[f]] -= flux
-        if want_jac:
+        if want_jac and K.face_clu[f] == 0:
+            # (a manifold inside a floating cluster is added by the linear solver)
             j = fp[f, 0]
             if j >= 0:
                 Jd[j] += hb * dqL

@@ -27,7 +27,7 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from ._jit import jit
 
-__all__ = ["Plan", "make_plan", "factor", "solve", "solve_ref", "LinWork", "make_work", "Act",
+__all__ = ["Plan", "make_plan", "make_plan_for", "factor", "solve", "solve_ref", "LinWork", "make_work", "Act",
            "full_active"]
 
 #: The active set: per channel the cell range ``lo <= i < hi`` (local indices) that
@@ -55,15 +55,38 @@ Plan = namedtuple("Plan", [
     "C_row", "C_cell", "C_pos",                 # node rows x end cells
     "D_row", "D_col", "D_pos",                  # node x node
     "perm", "kl", "ku",                         # band ordering and widths
+    # floating manifold clusters: members (CSR by cluster), the root of each (the member
+    # eliminated last), and the manifolds inside them (node indices, conductance)
+    "cl_off", "cl_mem", "cl_root", "cf_i", "cf_j", "cf_g", "cf_ri", "cf_rj",
 ])
 
 #: m: Thomas multipliers; dd: reciprocal pivots; X = (T^-1 B)^T (one row per coupled
 #: column); AB, piv: band LU of S; up: the upper diagonal of T, gathered.
-LinWork = namedtuple("LinWork", ["m", "dd", "X", "AB", "piv", "z", "rn", "up"])
+#: cl_fix: 1 for a floating cluster cut off from every active cell (its common pressure
+#: is then held: no flow reaches it).
+LinWork = namedtuple("LinWork", ["m", "dd", "X", "AB", "piv", "z", "rn", "up", "cl_fix"])
 
 
-def make_plan(indptr, indices, n_cells, n_p, cell_offset) -> Plan:
-    """Analyse the pattern (restricted to the ``n_p`` pressure unknowns) once."""
+def make_plan_for(system) -> Plan:
+    """:func:`make_plan` for a :class:`peelnet.discretise.System` (with its floating
+    manifold clusters)."""
+    K = system.kern
+    nc = system.n_cells
+    faces = np.flatnonzero(K.face_clu)
+    cf = [(int(K.face_L[f]) - nc, int(K.face_R[f]) - nc, float(K.face_cond[f])) for f in faces]
+    return make_plan(system.indptr, system.indices, nc, system.n_p, system.cell_offset,
+                     clusters=system.clusters, cluster_faces=cf)
+
+
+def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
+              cluster_faces=()) -> Plan:
+    """Analyse the pattern (restricted to the ``n_p`` pressure unknowns) once.
+
+    ``clusters`` (lists of node indices) are floating manifold clusters whose internal
+    manifolds, ``cluster_faces`` = ``[(i, j, conductance), ...]``, are *not* in the
+    Jacobian data: :func:`factor` adds them after moving each cluster's common mode
+    into its root row and column (see :func:`factor`).
+    """
     n_nodes = n_p - n_cells
     n_ch = len(cell_offset) - 1
     cell_ch = np.repeat(np.arange(n_ch, dtype=np.int64), np.diff(cell_offset))
@@ -115,22 +138,47 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset) -> Plan:
             sr.append(j), sc.append(ch_col[c, k])
     sr += list(range(n_nodes))
     sc += list(range(n_nodes))
+    for i, j, _ in cluster_faces:
+        sr += [i, i, j, j]
+        sc += [i, j, i, j]
+    cl_off = np.zeros(len(clusters) + 1, np.int64)
+    cl_off[1:] = np.cumsum([len(m) for m in clusters])
+    cl_mem = np.array([j for m in clusters for j in m], dtype=np.int64)
+    cl_root = np.zeros(len(clusters), np.int64)
     if n_nodes > 0:
         S = sp.csr_matrix((np.ones(len(sr)), (sr, sc)), shape=(n_nodes, n_nodes))
         order = reverse_cuthill_mckee((S + S.T).tocsr(), symmetric_mode=True)
         perm = np.empty(n_nodes, np.int64)
         perm[order] = np.arange(n_nodes)
-        pr, pc = perm[np.array(sr)], perm[np.array(sc)]
+        # each cluster's root is its member eliminated last: the root row (the sum of
+        # the cluster's rows) then only ever receives small multiples of the others
+        root_of = np.arange(n_nodes)
+        for c, m in enumerate(clusters):
+            r = max(m, key=lambda j: perm[j])
+            cl_root[c] = r
+            root_of[m] = r
+        # the band must hold the transformed pattern: every entry of a member's row
+        # (column) also lands in its root's row (column)
+        r_, c_ = np.array(sr), np.array(sc)
+        rr, rc = root_of[r_], root_of[c_]
+        pr = perm[np.concatenate([r_, rr, r_, rr])]
+        pc = perm[np.concatenate([c_, c_, rc, rc])]
         kl = int(max(0, np.max(pr - pc)))
         ku = int(max(0, np.max(pc - pr)))
     else:
         perm = np.zeros(0, np.int64)
         kl = ku = 0
     a = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+    roots = set(int(r) for r in cl_root)
     return Plan(n_cells=n_cells, n_nodes=n_nodes, ch_off=np.asarray(cell_offset, np.int64),
                 cell_ch=cell_ch, pos_d=pos_d, pos_l=pos_l, pos_u=pos_u, ch_ncol=ch_ncol,
                 ch_col=ch_col, pos_B=pos_B, C_row=a(C_row), C_cell=a(C_cell), C_pos=a(C_pos),
-                D_row=a(D_row), D_col=a(D_col), D_pos=a(D_pos), perm=perm, kl=kl, ku=ku)
+                D_row=a(D_row), D_col=a(D_col), D_pos=a(D_pos), perm=perm, kl=kl, ku=ku,
+                cl_off=cl_off, cl_mem=cl_mem, cl_root=cl_root,
+                cf_i=a([f[0] for f in cluster_faces]), cf_j=a([f[1] for f in cluster_faces]),
+                cf_g=np.array([f[2] for f in cluster_faces], dtype=float),
+                cf_ri=a([int(f[0] in roots) for f in cluster_faces]),
+                cf_rj=a([int(f[1] in roots) for f in cluster_faces]))
 
 
 def make_work(plan: Plan) -> LinWork:
@@ -139,7 +187,8 @@ def make_work(plan: Plan) -> LinWork:
     return LinWork(m=np.zeros(plan.n_cells), dd=np.zeros(plan.n_cells),
                    X=np.zeros((plan.pos_B.shape[1], plan.n_cells)),
                    AB=np.zeros((n_nodes, bw)), piv=np.zeros(n_nodes, np.int64),
-                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes), up=np.zeros(plan.n_cells))
+                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes), up=np.zeros(plan.n_cells),
+                   cl_fix=np.zeros(plan.cl_root.size, np.int64))
 
 
 @jit
@@ -154,9 +203,60 @@ def _tri_solve(o, e, m, rd, up, x):
 
 
 @jit
-def factor(P, W, Jd, A):
+def _cluster_transform(P, AB, kl, hb):
+    """Move each floating cluster's common mode into its root row and column.
+
+    With ``p_i = z_r + z_i`` (``z_r`` the common pressure, ``z_i`` the member's offset;
+    ``z`` of the root is its pressure) the root column becomes the sum of the members'
+    columns; the root row becomes the sum of the members' rows. The internal manifolds
+    (``hb g (p_i - p_j)``, not in the Jacobian data) are zero on the common mode and
+    cancel in the row sum exactly, so they are added afterwards to the offset rows and
+    columns only: the root row keeps the cluster's small net exchange with the rest
+    (dry channels, 1e-19 of a manifold) to full relative precision.
+    """
+    perm = P.perm
+    for c in range(P.cl_root.size):
+        R = perm[P.cl_root[c]]
+        for k in range(P.cl_off[c], P.cl_off[c + 1]):
+            M = perm[P.cl_mem[k]]
+            if M == R:
+                continue
+            # column M into column R (rows that hold an entry in column M)
+            for q in range(max(0, M - P.ku), min(AB.shape[0], M + kl + 1)):
+                v = AB[q, M - q + kl]
+                if v != 0.0:
+                    AB[q, R - q + kl] += v
+        for k in range(P.cl_off[c], P.cl_off[c + 1]):
+            M = perm[P.cl_mem[k]]
+            if M == R:
+                continue
+            for j in range(max(0, M - kl), min(AB.shape[0], M + P.ku + 1)):
+                v = AB[M, j - M + kl]
+                if v != 0.0:
+                    AB[R, j - R + kl] += v
+    for e in range(P.cf_g.size):
+        i = P.cf_i[e]
+        j = P.cf_j[e]
+        g = hb * P.cf_g[e]
+        I = perm[i]
+        J = perm[j]
+        ri = P.cf_ri[e] == 1
+        rj = P.cf_rj[e] == 1
+        if not ri:
+            AB[I, kl] += g
+        if not rj:
+            AB[J, kl] += g
+        if not ri and not rj:
+            AB[I, J - I + kl] -= g
+            AB[J, I - J + kl] -= g
+
+
+@jit
+def factor(P, W, Jd, A, hb):
     """Factor the Jacobian with data ``Jd`` over the active set ``A``. Returns a status
-    code (0 = ok). Inactive cells are left out; an inactive node gets an identity row."""
+    code (0 = ok). Inactive cells are left out; an inactive node gets an identity row.
+    ``hb`` scales the floating clusters' internal manifolds (not in ``Jd``; see
+    :func:`_cluster_transform`)."""
     m, dd, X, AB, piv, up = W.m, W.dd, W.X, W.AB, W.piv, W.up
     n_ch = P.ch_off.size - 1
     for c in range(n_ch):
@@ -235,6 +335,20 @@ def factor(P, W, Jd, A):
             for q in range(AB.shape[1]):
                 AB[r, q] = 0.0
             AB[r, kl] = 1.0
+    if P.cl_root.size:
+        _cluster_transform(P, AB, kl, hb)
+        for c in range(P.cl_root.size):
+            # a cluster whose channels are all outside the active set exchanges nothing:
+            # its row sum is exactly zero; hold its common pressure
+            R = P.perm[P.cl_root[c]]
+            empty = True
+            for q in range(AB.shape[1]):
+                if AB[R, q] != 0.0:
+                    empty = False
+                    break
+            W.cl_fix[c] = 1 if empty else 0
+            if empty:
+                AB[R, kl] = 1.0
     # banded LU with partial pivoting (rows stored in their own frame, offset kl)
     for k in range(n):
         p = k
@@ -291,6 +405,14 @@ def solve_nodes(P, W, Jd, b, x, A):
         rn[P.perm[j]] = b[nc + j] if A.node_on[j] != 0 else 0.0
     for e in range(P.C_row.size):
         rn[P.perm[P.C_row[e]]] -= Jd[P.C_pos[e]] * x[P.C_cell[e]]
+    for c in range(P.cl_root.size):                  # root row: the cluster's row sum
+        R = P.perm[P.cl_root[c]]
+        for k in range(P.cl_off[c], P.cl_off[c + 1]):
+            M = P.perm[P.cl_mem[k]]
+            if M != R:
+                rn[R] += rn[M]
+        if W.cl_fix[c] == 1:
+            rn[R] = 0.0
     kl = P.kl
     ku = P.ku
     AB = W.AB
@@ -309,6 +431,12 @@ def solve_nodes(P, W, Jd, b, x, A):
         rn[k] = s / AB[k, kl]
     for j in range(n):
         x[nc + j] = rn[P.perm[j]]
+    for c in range(P.cl_root.size):                  # offsets -> pressures
+        zr = rn[P.perm[P.cl_root[c]]]
+        for k in range(P.cl_off[c], P.cl_off[c + 1]):
+            m = P.cl_mem[k]
+            if m != P.cl_root[c]:
+                x[nc + m] += zr
 
 
 @jit

@@ -479,7 +479,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, reuse):
             ist[JAC_VALID] = 1
             st[JAC_HB] = hb
             ist[NFAC] += 1
-            if factor(LP, LW, Wk.Jd, A) != 0:
+            if factor(LP, LW, Wk.Jd, A, hb) != 0:
                 ist[JAC_VALID] = 0
                 ist[FAIL_WHERE] = 1
                 return 1

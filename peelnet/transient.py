@@ -20,7 +20,7 @@ from . import stepper as S
 from .discretise import System, breakpoints, discretise, schedule_tables
 from .errors import NetworkError, SolverError
 from .kernels import assemble, cell_areas, face_fluxes
-from .linalg import make_plan, make_work as make_lin_work
+from .linalg import make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import Function
 
@@ -149,8 +149,7 @@ class Stepper:
         self.options = options.check()
         self.p_scale = p_scale
         sysm = system
-        self.plan = make_plan(sysm.indptr, sysm.indices, sysm.n_cells, sysm.n_p,
-                              sysm.cell_offset)
+        self.plan = make_plan_for(sysm)
         self.lin = make_lin_work(self.plan)
         offs, times, left, right, is_fun = schedule_tables(sysm)
         self._funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)

@@ -102,7 +102,7 @@ def test_structured_solver_matches_superlu(seed):
                             system.cell_offset)
     work = linalg.make_work(plan)
     act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
-    assert linalg.factor(plan, work, Jd, act) == 0
+    assert linalg.factor(plan, work, Jd, act, 1e-2) == 0
     J = system.csr(Jd)[:system.n_p, :system.n_p]
     x_true = np.random.default_rng(seed).normal(size=system.n_p) * 1e3
     b = J @ x_true
@@ -129,7 +129,7 @@ def test_singular_matrix_reports_status():
                             system.cell_offset)
     work = linalg.make_work(plan)
     act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
-    assert linalg.factor(plan, work, np.zeros(system.nnz), act) != 0
+    assert linalg.factor(plan, work, np.zeros(system.nnz), act, 1.0) != 0
 
 
 def test_sealed_end_has_no_unknown_and_no_face():
@@ -164,5 +164,112 @@ def test_fused_step_kernel_equals_assemble(seed):
     ref_R[:K.n_cells] += out["V"] - vhist
     np.testing.assert_allclose(R, ref_R, rtol=1e-12, atol=1e-12 * np.abs(ref_R).max())
     ref_J = out["dV"] - hb * out["dF"]
+    # manifolds inside floating clusters are left to the linear solver
+    _add_cluster_faces(system, Jd, hb)
     np.testing.assert_allclose(Jd, ref_J, rtol=1e-12, atol=1e-12 * np.abs(ref_J).max())
     np.testing.assert_allclose(bf, out["bflux"], rtol=1e-12, atol=1e-30)
+
+
+def _add_cluster_faces(system, Jd, hb):
+    K = system.kern
+    for f in np.flatnonzero(K.face_clu):
+        g = hb * K.face_cond[f]
+        for col, val in ((0, g), (1, -g), (2, -g), (3, g)):
+            Jd[K.face_pos[f, col]] += val
+
+
+def ladder(stages=2, n=3, channel_length=10e-3):
+    """inlet -> manifold -> n channels -> (floating middle manifolds -> n channels)* ->
+    manifold -> outlet."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    cols = [chr(ord("a") + s) for s in range(stages + 1)]
+    for i in range(n):
+        for c in cols:
+            net.add_junction(f"{c}{i}")
+    for i in range(n):
+        for c in cols:
+            if i:
+                net.add_manifold(f"m{c}{i}", f"{c}{i - 1}", f"{c}{i}", length=1e-3,
+                                 radius=1e-3)
+        for s in range(stages):
+            net.add_channel(f"s{s}_{i}", f"{cols[s]}{i}", f"{cols[s + 1]}{i}",
+                            length=channel_length, radius=0.25e-3, compliance=2.11e-12)
+    net.add_manifold("min", "in", "a0", length=1e-3, radius=1e-3)
+    net.add_manifold("mout", f"{cols[-1]}{n - 1}", "out", length=1e-3, radius=1e-3)
+    return net
+
+
+def test_floating_manifold_cluster_is_found():
+    system = discretise(ladder(stages=3, n=4), cells=4)
+    names = [sorted(system.free_nodes[j] for j in c) for c in system.clusters]
+    # the inlet and outlet manifolds are pinned to a boundary; the middle ones float
+    assert sorted(names) == [["b0", "b1", "b2", "b3"], ["c0", "c1", "c2", "c3"]]
+    K = system.kern
+    assert K.face_clu.sum() == 2 * 3          # the manifolds inside the two clusters
+
+
+@pytest.mark.parametrize("active", ["wet", "dry"])
+def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active):
+    """A floating cluster tied to the rest by dry channels (conductance ~1e-19 of a
+    manifold): the solution of the linear system, computed exactly (mpmath, 60 digits)
+    from the unrounded parts, is matched component by component to ~1e-15; assembling
+    ``g + eps`` in floating point loses it (condition ~1e18)."""
+    import mpmath
+
+    from peelnet.kernels import assemble_step
+
+    system = discretise(ladder(stages=2, n=3), cells=4)
+    K = system.kern
+    rng = np.random.default_rng(1)
+    y = np.zeros(system.n_p)
+    if active == "wet":                    # first stage partly wet, second dry
+        for c, ch in enumerate(system.channels):
+            if ch.startswith("s0"):
+                sl = system.cells_of(ch)
+                y[sl] = np.linspace(2.5e4, 0.0, sl.stop - sl.start) * rng.uniform(0.5, 1)
+    P = np.concatenate([y, system.bc_pressures(0.0)])
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    hb = 1e-6
+    R = np.zeros(system.n_p)
+    Jd = np.zeros(system.nnz)
+    V0 = np.zeros(K.n_cells)
+    z = np.zeros(K.n_cells)
+    assemble_step(K, act, P, np.zeros(0), False, 0.0, np.zeros(K.n_cells), R, Jd, V0,
+                  np.zeros(system.n_bnd), z.copy(), z.copy())
+    assemble_step(K, act, P, np.zeros(0), True, hb, V0 * 0.999, R, Jd, np.zeros(K.n_cells),
+                  np.zeros(system.n_bnd), z.copy(), z.copy())
+    plan = linalg.make_plan_for(system)
+    work = linalg.make_work(plan)
+    assert linalg.factor(plan, work, Jd, act, hb) == 0
+    x = np.zeros(system.n_p)
+    linalg.solve(plan, work, Jd, -R, x, act)
+
+    mpmath.mp.dps = 60
+    J = mpmath.matrix(system.csr(Jd)[:system.n_p, :system.n_p].toarray().tolist())
+    for f in np.flatnonzero(K.face_clu):
+        i, j = int(K.face_L[f]), int(K.face_R[f])
+        g = mpmath.mpf(hb) * mpmath.mpf(float(K.face_cond[f]))
+        J[i, i] += g
+        J[j, j] += g
+        J[i, j] -= g
+        J[j, i] -= g
+    exact = np.array([float(v) for v in mpmath.lu_solve(J, mpmath.matrix((-R).tolist()))])
+    err = np.abs(x - exact) / np.maximum(np.abs(exact), 1e-300)
+    assert np.max(err) < 1e-12            # measured 4e-16 (wet and dry)
+    # the same matrix assembled in floating point is singular to round-off
+    Jf = system.csr(Jd)[:system.n_p, :system.n_p].toarray()
+    _add_cluster_faces_dense(system, Jf, hb)
+    assert np.linalg.cond(Jf) > 1e15        # measured 1e17
+
+
+def _add_cluster_faces_dense(system, J, hb):
+    K = system.kern
+    for f in np.flatnonzero(K.face_clu):
+        i, j = int(K.face_L[f]), int(K.face_R[f])
+        g = hb * K.face_cond[f]
+        J[i, i] += g
+        J[j, j] += g
+        J[i, j] -= g
+        J[j, i] -= g

@@ -7,9 +7,10 @@ deep inside a kernel; no ``fastmath`` (it would change results).
 The cache is keyed on *every* input: numba checks only the source file of each cached
 function, so a kernel inlined from another module (``kernels.law_at`` into the stepper)
 would otherwise stay stale after that module changes -- silently running old machine
-code. Unless ``NUMBA_CACHE_DIR`` is set, the cache lives in a folder named after a hash
-of all peelnet sources (``~/.cache/peelnet/numba/<version>-<hash>``, or the folder in
-``PEELNET_CACHE_DIR``), so any change to the package compiles everything afresh.
+code. The cache lives in a folder named after a hash of the sources of every compiled
+module (``~/.cache/peelnet/numba/<version>-<hash>``; the base folder is
+``PEELNET_CACHE_DIR`` or ``NUMBA_CACHE_DIR`` when set), so a change to any of them
+compiles everything afresh (a change to the pure-Python modules does not).
 """
 
 import hashlib
@@ -21,10 +22,22 @@ import numba
 __all__ = ["jit", "cache_dir"]
 
 
+def _compiled_sources(here: Path) -> list:
+    """The modules whose code is compiled (they import this one or numba) and the
+    constant tables they read: only a change to these can make cached code stale."""
+    out = []
+    for p in sorted(here.glob("*.py")):
+        text = p.read_text()
+        if p.name in ("_jit.py", "_gapcoef.py") or "from ._jit import" in text or \
+                "import numba" in text:
+            out.append(p)
+    return out
+
+
 def _source_hash() -> str:
     h = hashlib.sha256()
     here = Path(__file__).resolve().parent
-    for p in sorted(here.glob("*.py")):
+    for p in _compiled_sources(here):
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(numba.__version__.encode())
@@ -32,10 +45,10 @@ def _source_hash() -> str:
 
 
 def _configure_cache() -> str | None:
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return os.environ["NUMBA_CACHE_DIR"]
-    base = os.environ.get("PEELNET_CACHE_DIR") or os.path.join(
-        os.path.expanduser("~"), ".cache", "peelnet", "numba")
+    # NUMBA_CACHE_DIR (or PEELNET_CACHE_DIR) chooses the base folder; the source-hash
+    # subfolder is kept either way, or stale inlined kernels would come back
+    base = os.environ.get("PEELNET_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR") or \
+        os.path.join(os.path.expanduser("~"), ".cache", "peelnet", "numba")
     from . import __version__
 
     path = os.path.join(base, f"{__version__}-{_source_hash()}")
@@ -58,3 +71,44 @@ def jit(func=None, **overrides):
     if func is None:
         return lambda f: numba.njit(**options)(f)
     return numba.njit(**options)(func)
+
+
+# ---------------------------------------------------------------------------------------
+# records passed between compiled functions
+# ---------------------------------------------------------------------------------------
+# A namedtuple of arrays is passed to a compiled function by value, every array as its
+# own reference: ~60 ns per array per call (measured, numba 0.68), so a call taking the
+# 49-array kernel table costs ~3 us -- more than the work of a 64-cell residual. Inside
+# the time loop the tables are therefore converted once, at entry, to numba structrefs
+# with the same fields (one reference per call: ~40 ns whatever the size). The compiled
+# helpers read fields by name, so the same source works on both.
+
+from numba.core import types as _types  # noqa: E402
+from numba.experimental import structref as _structref  # noqa: E402
+from numba.extending import overload as _overload  # noqa: E402
+
+
+@_structref.register
+class RecordType(_types.StructRef):
+    """The numba type of a record: a structref with a namedtuple's fields."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, _types.unliteral(typ)) for name, typ in fields)
+
+
+def as_struct(nt):
+    """Compiled code only: a structref record holding the fields of namedtuple ``nt``
+    (the same arrays, not copies)."""
+    raise NotImplementedError("as_struct is only available in compiled code")
+
+
+@_overload(as_struct, inline="never")
+def _as_struct_impl(nt):
+    if not isinstance(nt, _types.BaseNamedTuple):
+        return None
+    rec = RecordType(list(zip(nt.fields, nt.types)))
+    src = ("def impl(nt):\n    st = structref.new(rec)\n"
+           + "".join(f"    st.{f} = nt.{f}\n" for f in nt.fields) + "    return st\n")
+    ns = {"structref": _structref, "rec": rec}
+    exec(compile(src, "<peelnet as_struct>", "exec"), ns)  # noqa: S102 - generated, fixed
+    return ns["impl"]

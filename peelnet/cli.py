@@ -58,8 +58,13 @@ def _n_saves(run):
     return 101 if spec is None else len(save_times(spec, run["t_end"]))
 
 
+#: ``peelnet info`` builds the discretisation (for its band and nonzeros) only below this
+#: estimated size (bytes); above, it prints the counts and the estimate
+INFO_DISCRETISE_LIMIT = 256 * 2 ** 20
+
+
 def cmd_info(args) -> int:
-    from .discretise import discretise
+    from .discretise import _fmt_bytes, default_memory_limit, discretise, memory_estimate
     from .linalg import make_plan
 
     sc = _load(args)
@@ -82,12 +87,23 @@ def cmd_info(args) -> int:
     if net.beams:
         print(f"beams: {', '.join(net.beams)}")
     cells = args.cells or sc.run.get("cells", 64)
-    sysm = discretise(net, cells)
-    plan = make_plan(sysm.indptr, sysm.indices, sysm.n_cells, sysm.n_p, sysm.cell_offset)
-    print(f"discretisation: {sysm.n_cells} cells, {len(sysm.free_nodes)} node unknowns, "
-          f"{len(sysm.sealed)} sealed ends, {sysm.n} unknowns in all, Jacobian nnz {sysm.nnz}, "
-          f"node Schur complement band {plan.kl}+{plan.ku}")
-    bps = sorted({b for s in sysm.schedules.values() for b in s.breakpoints})
+    n_saves = _n_saves(sc.run) if sc.run.get("t_end") else 1
+    est = memory_estimate(net, cells, n_saved=n_saves)
+    print(f"memory: about {_fmt_bytes(est['system'])} for the system, "
+          f"{_fmt_bytes(est['results'])} for {n_saves} saved times "
+          f"(limit of a run: {_fmt_bytes(default_memory_limit())}, memory_limit= to change)")
+    if est["system"] > INFO_DISCRETISE_LIMIT:
+        # a mesh this large is only counted, never built (info must stay instant)
+        print(f"discretisation: {est['cells']} cells (not built: above "
+              f"{_fmt_bytes(INFO_DISCRETISE_LIMIT)})")
+        bps = []
+    else:
+        sysm = discretise(net, cells)
+        plan = make_plan(sysm.indptr, sysm.indices, sysm.n_cells, sysm.n_p, sysm.cell_offset)
+        print(f"discretisation: {sysm.n_cells} cells, {len(sysm.free_nodes)} node unknowns, "
+              f"{len(sysm.sealed)} sealed ends, {sysm.n} unknowns in all, Jacobian nnz "
+              f"{sysm.nnz}, node Schur complement band {plan.kl}+{plan.ku}")
+        bps = sorted({b for s in sysm.schedules.values() for b in s.breakpoints})
     if bps:
         print(f"schedule breakpoints (landed on): {', '.join(f'{b:g} s' for b in bps[:8])}"
               f"{' ...' if len(bps) > 8 else ''}")

@@ -25,7 +25,7 @@ from .errors import NetworkError
 from .gap import GapLaw
 from .schedules import Function, Schedule
 
-__all__ = ["System", "discretise", "Kern"]
+__all__ = ["System", "discretise", "Kern", "memory_estimate", "check_memory", "cell_counts"]
 
 #: Arrays the compiled kernels read (all 1-D unless noted).
 Kern = namedtuple("Kern", [
@@ -55,6 +55,11 @@ Kern = namedtuple("Kern", [
     # Jacobian entries are left to the linear solver, which keeps the cluster's common
     # mode apart (1) or not (0)
     "face_clu",
+    # booking of a free node's residual imbalance (exact mass balance under inexact
+    # Newton): into the cell of one of its peeling faces (``node_face``) when active,
+    # else out through the prescribed-pressure boundary reached over manifolds
+    # (``node_bk_dir``, -1: none); ``node_src`` marks flow inlets
+    "node_bk_dir", "node_src",
 ])
 
 #: A cluster of nodes joined by manifolds counts as *floating* when its manifold
@@ -108,6 +113,8 @@ class System:
     sealed: dict                # sealed node -> (channel, "start"|"end")
     clusters: list = field(default_factory=list)   # floating manifold clusters (node idx)
     extra: dict = field(default_factory=dict)
+    #: derived data reused by runs of this system (the linear solver's plan, ...)
+    memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     # -- convenience -------------------------------------------------------------------
     @property
@@ -164,6 +171,97 @@ def _cell_widths(length: float, spec, name: str) -> np.ndarray:
         raise NetworkError(f"channel {name!r}: cell widths must be a non-empty sequence of "
                            f"positive numbers")
     return w * (length / w.sum())
+
+
+#: Bytes a run needs per cell and per free node (the system, the stepper's history and
+#: work arrays, the linear solver), and per saved value (two fields per stored cell,
+#: node pressures, two flows per edge). Measured: the tracemalloc peak of a whole
+#: ``simulate`` of one channel of 2e5 cells saving 2 times is 296 MB, 1480 B per cell
+#: (results included); rounded up. BYTES_PER_NODE is a provisional bound.
+BYTES_PER_CELL = 1500
+BYTES_PER_NODE = 2500
+BYTES_PER_SAVED_VALUE = 8
+
+
+def cell_counts(net, cells) -> dict:
+    """Cells of every channel for the ``cells`` argument of :func:`discretise`, without
+    allocating anything."""
+    out = {}
+    for name in net.channels:
+        spec = cells
+        if isinstance(cells, dict):
+            if name in cells:
+                spec = cells[name]
+            elif "default" in cells:
+                spec = cells["default"]
+            else:
+                raise NetworkError(f"cells: no entry for channel {name!r} and no 'default'")
+        if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+            if spec < 1:
+                raise NetworkError(f"channel {name!r}: cells must be >= 1, got {spec}")
+            out[name] = int(spec)
+        else:
+            try:
+                out[name] = len(spec)
+            except TypeError:
+                raise NetworkError(f"channel {name!r}: cells must be a positive integer or "
+                                   f"a sequence of widths, got {spec!r}") from None
+    return out
+
+
+def default_memory_limit() -> float:
+    """Half the physical memory (bytes), or 8 GiB when it cannot be read."""
+    import os
+
+    try:
+        return 0.5 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 8.0 * 2 ** 30
+
+
+def memory_estimate(net, cells, n_saved=101, stored_channels=None) -> dict:
+    """Estimated memory of a run (bytes): ``system`` (discretisation, stepper, solver),
+    ``results`` (saved fields and series) and their ``total``; ``cells`` is the total
+    cell count. ``stored_channels``: number of channels whose fields are saved (all by
+    default)."""
+    counts = cell_counts(net, cells)
+    n_cells = sum(counts.values())
+    n_nodes = len(net.nodes)
+    n_edges = len(net.edges)
+    if stored_channels is None:
+        stored = n_cells
+    else:
+        stored = sum(sorted(counts.values(), reverse=True)[:int(stored_channels)])
+    system = BYTES_PER_CELL * n_cells + BYTES_PER_NODE * (n_nodes + n_edges)
+    results = BYTES_PER_SAVED_VALUE * int(n_saved) * (2 * stored + n_nodes + 2 * n_edges + 4)
+    return {"cells": n_cells, "system": float(system), "results": float(results),
+            "total": float(system + results)}
+
+
+def _fmt_bytes(b: float) -> str:
+    for unit, f in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if b >= f:
+            return f"{b / f:.3g} {unit}"
+    return f"{b:.0f} B"
+
+
+def check_memory(net, cells, n_saved=101, stored_channels=None, limit=None) -> dict:
+    """Refuse (``NetworkError`` naming ``cells`` and the estimate) a run that would need
+    more than ``limit`` bytes (default :func:`default_memory_limit`; a string such as
+    ``"8 GiB"`` works). Returns the estimate."""
+    from .units import to_si
+
+    est = memory_estimate(net, cells, n_saved, stored_channels)
+    lim = default_memory_limit() if limit is None else to_si(limit, "memory", "memory_limit",
+                                                            NetworkError)
+    if est["total"] > lim:
+        raise NetworkError(
+            f"cells = {cells!r} gives {est['cells']:.4g} cells: the run would need about "
+            f"{_fmt_bytes(est['total'])} ({_fmt_bytes(est['system'])} for the system, "
+            f"{_fmt_bytes(est['results'])} for {n_saved} saved times), above the limit of "
+            f"{_fmt_bytes(lim)}. Use fewer cells, fewer saved times or fields=False, or raise "
+            f"memory_limit.")
+    return est
 
 
 def dead_end_manifolds(g, skip=()):
@@ -247,6 +345,65 @@ def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
     return clusters, faces
 
 
+def _manifold_drains(face_L, face_R, face_law, n_cells, n_p, face_bL, face_bR):
+    """For every free node, the index of a prescribed-pressure boundary it reaches over
+    manifolds (breadth first; -1 when it reaches none)."""
+    n_nodes = n_p - n_cells
+    nbr = [[] for _ in range(n_nodes)]
+    out = np.full(n_nodes, -1, dtype=np.int64)
+    for f in np.flatnonzero(face_law < 0):
+        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
+        if 0 <= a < n_nodes and 0 <= b < n_nodes:
+            nbr[a].append(b)
+            nbr[b].append(a)
+        elif 0 <= a < n_nodes and face_bR[f] >= 0 and face_R[f] >= n_p:
+            out[a] = face_bR[f]
+        elif 0 <= b < n_nodes and face_bL[f] >= 0 and face_L[f] >= n_p:
+            out[b] = face_bL[f]
+    frontier = [j for j in range(n_nodes) if out[j] >= 0]
+    while frontier:
+        nxt = []
+        for j in frontier:
+            for k in nbr[j]:
+                if out[k] < 0:
+                    out[k] = out[j]
+                    nxt.append(k)
+        frontier = nxt
+    return out
+
+
+def _freeze(x):
+    """A hashable, comparable image of network attributes (dicts, lists, arrays,
+    schedules and numbers)."""
+    if isinstance(x, dict):
+        return tuple(sorted((str(k), _freeze(v)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return tuple(_freeze(v) for v in x)
+    if isinstance(x, np.ndarray):
+        return ("array", x.dtype.str, x.shape, x.tobytes())
+    if isinstance(x, (float, np.floating)):
+        return float(x)
+    try:
+        hash(x)
+    except TypeError:
+        return ("id", id(x))
+    return x
+
+
+def fingerprint(net, cells) -> tuple:
+    """Everything a discretisation depends on: the graph (nodes, edges and their
+    attributes, in order), valves, beams, the fluid and the cell specification."""
+    g = net.graph
+    return (_freeze(dict(g.graph)),
+            tuple((n, _freeze(d)) for n, d in g.nodes(data=True)),
+            tuple((u, v, k, _freeze(d)) for u, v, k, d in g.edges(keys=True, data=True)),
+            tuple(net.edges), _freeze(net.valves), _freeze(net.beams), _freeze(cells))
+
+
+#: Systems kept per network for repeated runs (most recent first).
+_CACHE_SIZE = 2
+
+
 def discretise(net, cells=64) -> System:
     """Discretise ``net`` (validated first).
 
@@ -256,8 +413,25 @@ def discretise(net, cells=64) -> System:
     cells : int or dict
         Cells per channel: one count for all, or ``{channel: count or widths}`` with a
         ``"default"`` entry (widths are relative and rescaled to the channel length).
+
+    A network run again with the same content and cells gets the same (immutable)
+    :class:`System` back: the last few are kept on the network, keyed on a fingerprint
+    of everything they depend on (so an edit of ``net.graph`` itself is seen too).
     """
+    key = fingerprint(net, cells)
+    cache = net.__dict__.setdefault("_systems", [])
+    for k, sysm in cache:
+        if k == key:
+            return sysm
+    sysm = _discretise(net, cells)
+    cache.insert(0, (key, sysm))
+    del cache[_CACHE_SIZE:]
+    return sysm
+
+
+def _discretise(net, cells) -> System:
     net.validate()
+    check_memory(net, cells, n_saved=0)
     g = net.graph
     chans = net.channels
     mans = net.manifolds
@@ -491,6 +665,10 @@ def discretise(net, cells=64) -> System:
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
     face_cond_a = np.array(fcond, dtype=float)
+    node_bk_dir = _manifold_drains(face_L, face_R, np.array(flaw, dtype=np.int64), n_cells,
+                                   n_p, face_bL, face_bR)
+    node_src = np.zeros(len(free_nodes), dtype=np.int64)
+    node_src[src_row - n_cells] = 1
     clusters, clu_faces = floating_clusters(face_L, face_R, np.array(flaw, dtype=np.int64),
                                             face_cond_a, n_cells, n_p)
 
@@ -511,6 +689,7 @@ def discretise(net, cells=64) -> System:
         ch_hasv=ch_hasv, ch_fixed=ch_fixed, ch_uslot=ch_uslot, ch_vslot=ch_vslot,
         ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,
         cell_Vdry=cell_Vdry, face_clu=clu_faces.astype(np.int64),
+        node_bk_dir=node_bk_dir, node_src=node_src,
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,

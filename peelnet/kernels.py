@@ -265,18 +265,24 @@ def assemble_ref(K, P, q, nnz):
 
 
 @jit
-def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
+def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, dVJ, dVcJ):
     """Residual and Jacobian of one implicit step over the active set, fused (the
     stepper's hot kernel).
 
-    ``R = V(y) - Vhist - hb F(y)`` for cells, ``R = -hb F(y)`` for nodes, and, when
-    ``want_jac``, ``Jd = dV/dy - hb dF/dy`` in the CSR data layout. Only the cells
-    ``A.lo[c] <= i < A.hi[c]`` of each channel take part (with the full ranges this is
-    the combination of :func:`assemble`'s outputs, tested); a face between an active
-    and an inactive cell is sealed, and an inactive (dry, zero-pressure) cell keeps its
-    dry volume.
+    ``R = V(y) - Vhist - hc F(y)`` for cells, ``R = -hn F(y)`` for nodes, and, when
+    ``want_jac``, ``Jd = dR/dy`` in the CSR data layout. A time step has
+    ``hc = hn = h beta``; the consistent re-initialisation after a jump has ``hc = 0``
+    (cells keep their volumes), ``hn = 1`` (nodes balance). Only the cells
+    ``A.lo[c] <= i < A.hi[c]`` of each channel take part (with the full ranges and
+    ``hc = hn`` this is the combination of :func:`assemble`'s outputs, tested); a face
+    between an active and an inactive cell is sealed, and an inactive (dry,
+    zero-pressure) cell keeps its dry volume. Manifolds inside floating clusters
+    (``K.face_clu``) add to ``R`` but not to ``Jd``: the linear solver adds them. With
+    ``want_jac`` the storage derivatives ``dV/dp`` and ``dV/dp_c`` of every active cell
+    also go to ``dVJ``, ``dVcJ`` (the Newton update in storage space uses them).
     """
     n_p = K.n_p
+    nc = K.n_cells
     for i in range(n_p):
         R[i] = 0.0
     bflux[:] = 0.0
@@ -305,6 +311,8 @@ def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
             R[i] = v - Vhist[i]
             if want_jac:
                 Jd[K.cell_pos[i, 0]] += wa * dudp
+                dVJ[i] = wa * dudp
+                dVcJ[i] = wa * dudpc
                 if K.cell_pos[i, 1] >= 0:
                     Jd[K.cell_pos[i, 1]] += wa * dudpc
     # faces of the active set (its list is kept by the stepper: the boundary faces of
@@ -322,11 +330,11 @@ def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
             # interior face of a channel: both sides are cells of its own law
             kd = K.law_k[l] / K.face_d[f]
             flux = kd / K.law_alpha[l] * (cJ[cl] - cJ[cr])
-            R[L] += hb * flux
-            R[Rr] -= hb * flux
+            R[L] += hc * flux
+            R[Rr] -= hc * flux
             if want_jac:
-                a = hb * kd * cG[cl]
-                b = hb * kd * cG[cr]
+                a = hc * kd * cG[cl]
+                b = hc * kd * cG[cr]
                 Jd[fp[f, 0]] += a
                 Jd[fp[f, 1]] -= b
                 Jd[fp[f, 2]] -= a
@@ -363,10 +371,12 @@ def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
             dqL = kc * gL / d
             dqR = -kc * gR / d
             dqc = -(beta / alpha) * kc * (gL - gR) / d
+        hL = hc if L < nc else hn
+        hR = hc if Rr < nc else hn
         if L < n_p:
-            R[L] += hb * flux
+            R[L] += hL * flux
         if Rr < n_p:
-            R[Rr] -= hb * flux
+            R[Rr] -= hR * flux
         if K.face_bL[f] >= 0:
             bflux[K.face_bL[f]] += flux
         if K.face_bR[f] >= 0:
@@ -375,21 +385,21 @@ def assemble_step(K, A, P, q, want_jac, hb, Vhist, R, Jd, V, bflux, cG, cJ):
             # (a manifold inside a floating cluster is added by the linear solver)
             j = fp[f, 0]
             if j >= 0:
-                Jd[j] += hb * dqL
+                Jd[j] += hL * dqL
             j = fp[f, 1]
             if j >= 0:
-                Jd[j] += hb * dqR
+                Jd[j] += hL * dqR
             j = fp[f, 2]
             if j >= 0:
-                Jd[j] -= hb * dqL
+                Jd[j] -= hR * dqL
             j = fp[f, 3]
             if j >= 0:
-                Jd[j] -= hb * dqR
+                Jd[j] -= hR * dqR
             j = fp[f, 4]
             if j >= 0:
-                Jd[j] += hb * dqc
+                Jd[j] += hL * dqc
             j = fp[f, 5]
             if j >= 0:
-                Jd[j] -= hb * dqc
+                Jd[j] -= hR * dqc
     for k in range(K.src_row.size):
-        R[K.src_row[k]] -= hb * q[k]
+        R[K.src_row[k]] -= hn * q[k]

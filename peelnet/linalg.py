@@ -32,7 +32,8 @@ __all__ = ["Plan", "make_plan", "make_plan_for", "factor", "solve", "solve_ref",
 
 #: The active set: per channel the cell range ``lo <= i < hi`` (local indices) that
 #: takes part in the Newton system, and per free node whether it does.
-Act = namedtuple("Act", ["lo", "hi", "node_on", "faces", "nf"])
+#: ``lo0``, ``hi0``, ``on0`` hold the previous set while the stepper updates it.
+Act = namedtuple("Act", ["lo", "hi", "node_on", "faces", "nf", "lo0", "hi0", "on0"])
 
 
 def full_active(cell_offset, n_nodes, n_faces=None) -> "Act":
@@ -42,7 +43,8 @@ def full_active(cell_offset, n_nodes, n_faces=None) -> "Act":
         raise ValueError("full_active needs n_faces")
     return Act(lo=np.zeros(n.size, np.int64), hi=n.astype(np.int64).copy(),
                node_on=np.ones(n_nodes, np.int64), faces=np.arange(n_faces, dtype=np.int64),
-               nf=np.array([n_faces], dtype=np.int64))
+               nf=np.array([n_faces], dtype=np.int64), lo0=np.zeros(n.size, np.int64),
+               hi0=n.astype(np.int64).copy(), on0=np.ones(n_nodes, np.int64))
 
 OK = 0
 SINGULAR_CELL = 1

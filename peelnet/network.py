@@ -348,8 +348,14 @@ class Network:
         """Nodes whose pressure is prescribed (pressure inlets and outlets)."""
         return [n for n, d in self._g.nodes(data=True) if d["control"] == "pressure"]
 
-    def validate(self) -> "Network":
-        """Check the whole network; raise :class:`NetworkError` naming what is wrong."""
+    def validate(self, steady: bool = False) -> "Network":
+        """Check the whole network; raise :class:`NetworkError` naming what is wrong.
+
+        A connected part without a prescribed-pressure node (fed by flow inlets only, or
+        sealed) is fine for a transient run as long as it stores fluid (a peeling
+        channel): its pressure follows from the volume pumped in. It has no steady
+        state, so ``steady=True`` refuses it, naming its nodes.
+        """
         if not self._edges:
             raise NetworkError("the network has no edges")
         controls = {v["control"] for v in self.valves.values()}
@@ -357,12 +363,27 @@ class Network:
                   and not (n in controls and self._g.nodes[n]["control"] == "pressure")]
         if lonely:
             raise NetworkError(f"node(s) {', '.join(map(repr, lonely))} have no edges")
-        for comp in nx.weakly_connected_components(self._g):
-            if not any(self._g.nodes[n]["control"] == "pressure" for n in comp):
-                names = sorted(comp)
-                shown = ", ".join(map(repr, names[:6])) + (" ..." if len(names) > 6 else "")
-                raise NetworkError(f"a connected part of the network has no pressure boundary "
-                                   f"(inlet with pressure= or outlet): nodes {shown}")
+        for part in self.flow_only_parts():
+            names = sorted(part)
+            shown = ", ".join(map(repr, names[:6])) + (" ..." if len(names) > 6 else "")
+            pumps = [n for n in names if self._g.nodes[n]["control"] == "flow"]
+            if not pumps:
+                raise NetworkError(f"the part of the network with nodes {shown} has no "
+                                   f"pressure boundary and no flow inlet: nothing drives it "
+                                   f"(connect it, or add an inlet)")
+            if steady:
+                why = (f"it is fed by flow inlets only ({', '.join(map(repr, pumps))}), so "
+                       f"its pressure grows without bound")
+                raise NetworkError(f"no steady state: the part of the network with nodes "
+                                   f"{shown} has no prescribed-pressure boundary (inlet with "
+                                   f"pressure= or outlet); {why}. A transient run "
+                                   f"(simulate) handles it.")
+            stores = any(d["kind"] == "channel" for _, _, d in
+                         self._g.subgraph(part).edges(data=True))
+            if not stores:
+                raise NetworkError(f"the part of the network with nodes {shown} has no "
+                                   f"prescribed-pressure boundary and no peeling channel to "
+                                   f"store fluid: its pressure is undetermined")
         for name, valve in self.valves.items():
             self._check_valve(name, valve)
         return self
@@ -440,6 +461,12 @@ class Network:
             net.add_beam(name, **{k: v for k, v in bd.items() if k != "kind"})
         return net
 
+    def __getstate__(self):
+        # discretisations kept for repeated runs are not part of the network
+        state = dict(self.__dict__)
+        state.pop("_systems", None)
+        return state
+
     def copy(self) -> "Network":
         return Network.from_networkx(self.to_networkx())
 
@@ -449,8 +476,14 @@ class Network:
     def has_callables(self) -> bool:
         return any(isinstance(s, Function) for s in self.boundary_schedules().values())
 
-    def pressure_scale(self) -> float:
-        """A pressure scale (Pa): the largest prescribed boundary pressure magnitude."""
-        vals = [d["schedule"].max_abs() for _, d in self._g.nodes(data=True)
+    def flow_only_parts(self) -> list:
+        """Connected parts (sets of node names) with no prescribed-pressure node."""
+        return [comp for comp in nx.weakly_connected_components(self._g)
+                if not any(self._g.nodes[n]["control"] == "pressure" for n in comp)]
+
+    def pressure_scale(self, t_end=None) -> float:
+        """A pressure scale (Pa): the largest prescribed boundary pressure magnitude (over
+        ``[0, t_end]`` for callables, sampled; see :meth:`peelnet.Function.max_abs`)."""
+        vals = [d["schedule"].max_abs(t_end) for _, d in self._g.nodes(data=True)
                 if d["control"] == "pressure"]
         return max(vals + [0.0])

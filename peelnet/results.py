@@ -286,7 +286,9 @@ class Result:
         """Closure of ``valve`` at the saved times: 0 open, 1 at the leak floor.
 
         ``(A_open - A) / (A_open - A_leak)`` at the valve's most squeezed cell, with
-        ``A_open = A0 + a p`` the area the same pressure would open without the valve.
+        ``A_open = A0 + a p`` the area the same pressure would open without the valve;
+        1 wherever that cell's area is at or below the leak area, or the fluid pressure
+        is too low to open any gap wider than the leak while the control squeezes.
         """
         vm = self.meta.get("valves", {})
         if valve not in vm:
@@ -298,6 +300,11 @@ class Result:
         span = A_open - d["A_leak"]
         with np.errstate(divide="ignore", invalid="ignore"):
             out = np.where(span > 0, (A_open - A) / span, 0.0)
+        # where the fluid pressure is so low that the unvalved gap would itself be no
+        # wider than the leak (p below ~A_leak / a), the ratio says nothing: a valve
+        # whose control squeezes (p_c > 0) is then shut; so is any cell at the leak area
+        out = np.where((span <= 0) & (c[:, 2] > 0), 1.0, out)
+        out = np.where(A <= d["A_leak"], 1.0, out)
         return np.clip(out, 0.0, 1.0)
 
     def control_pressure(self, valve: str) -> np.ndarray:

@@ -166,7 +166,10 @@ def _safe_eval(expr: str, env: dict):
                 raise ValueError(f"unknown name {node.id!r} (known: {', '.join(sorted(env))})")
             return env[node.id]
         if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
-            return _OPS[type(node.op)](ev(node.left), ev(node.right))
+            a, b = ev(node.left), ev(node.right)
+            if isinstance(node.op, ast.Pow):
+                _check_power(a, b)
+            return _OPS[type(node.op)](a, b)
         if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
             return _OPS[type(node.op)](ev(node.operand))
         if isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _CMP:
@@ -182,6 +185,27 @@ def _safe_eval(expr: str, env: dict):
         raise ValueError(f"unsupported expression {ast.unparse(node)!r}")
 
     return ev(ast.parse(expr, mode="eval"))
+
+
+#: Largest magnitude of an integer power in a template: "{9**9**9}" would otherwise
+#: compute a 370-million-digit integer (minutes) before anything could check it.
+MAX_POWER = 1e300
+
+
+def _check_power(a, b):
+    """Refuse powers whose result would be astronomically large (exact integers grow
+    without bound; floats overflow anyway)."""
+    base = getattr(a, "magnitude", a)
+    exp = getattr(b, "magnitude", b)
+    if not isinstance(exp, (int, float)) or not isinstance(base, (int, float)):
+        return
+    if abs(base) > 1 and exp > 0:
+        import math as _m
+
+        if exp * _m.log10(abs(base)) > _m.log10(MAX_POWER):
+            raise ValueError(f"power {base!r} ** {exp!r} is too large (above {MAX_POWER:g})")
+    if abs(exp) > 1e6:
+        raise ValueError(f"exponent {exp!r} is too large")
 
 
 _FUNCS = {"min": min, "max": max, "abs": abs, "int": int, "float": float, "str": str,
@@ -240,7 +264,7 @@ def _render(value, env, where, path):
 
 
 def _param_env(params: dict, path) -> dict:
-    from .units import ureg
+    from .units import parse_quantity
 
     env = {}
     for k, v in params.items():
@@ -248,8 +272,12 @@ def _param_env(params: dict, path) -> dict:
             raise SceneError(f"parameter names must be identifiers, got {k!r}", path, "params")
         if isinstance(v, str):
             try:
-                env[k] = ureg().Quantity(v)
-            except Exception:
+                env[k] = parse_quantity(v)
+            except ValueError as exc:
+                if "too large" in str(exc):
+                    raise SceneError(str(exc), path, f"params.{k}") from None
+                env[k] = v
+            except Exception:  # noqa: BLE001 - not a quantity: kept as text
                 env[k] = v
         elif isinstance(v, (int, float)) and not isinstance(v, bool):
             env[k] = v

@@ -6,7 +6,8 @@ stored as knots ``t_k`` with the value just before (``left``) and just after
 exactly on every knot (its *breakpoints*); an implicit step ending at a knot uses the
 left value, the next step the right one, so a :class:`Step` switches exactly at its time.
 Arbitrary Python callables are wrapped in :class:`Function` and evaluated from Python
-at the end of each step attempt.
+at the end of each step attempt; their declared breakpoints are landed on like knots,
+and undeclared jumps are located by bisection on the callable (see :class:`Function`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,13 @@ import numpy as np
 
 from .units import to_si
 
-__all__ = ["Schedule", "Constant", "Step", "Ramp", "Piecewise", "Function", "as_schedule"]
+__all__ = ["Schedule", "Constant", "Step", "Ramp", "Piecewise", "Function", "as_schedule",
+           "JUMP_FRACTION"]
+
+#: An undeclared jump of a callable is looked for when its value changes across a step
+#: by more than this fraction of the boundary's scale (the largest magnitude it or, for
+#: pressures, any prescribed pressure takes over the run).
+JUMP_FRACTION = 1e-3
 
 
 class Schedule:
@@ -42,8 +49,9 @@ class Schedule:
         """Value at time ``t``; at a knot, ``side`` picks the limit from the left/right."""
         return table_value(self.times, self.left, self.right, float(t), side == "left")
 
-    def max_abs(self) -> float:
-        """Largest magnitude the schedule takes (for pressure scales)."""
+    def max_abs(self, t_end=None) -> float:
+        """Largest magnitude the schedule takes (for pressure scales); a table takes its
+        extremes at its knots, so ``t_end`` is not needed."""
         return float(max(np.max(np.abs(self.left)), np.max(np.abs(self.right))))
 
     def to_dict(self) -> dict:
@@ -182,18 +190,47 @@ class Piecewise(Schedule):
 class Function(Schedule):
     """An arbitrary Python callable ``t -> value`` (SI), with optional breakpoints.
 
+    Parameters
+    ----------
+    func : callable
+        ``t -> value`` in SI (or a pint quantity / string with units).
+    breakpoints : sequence of float, optional
+        Times where the callable jumps (or its slope does). The stepper lands on them;
+        at a breakpoint the value from the left is ``func`` one float below it, the
+        value from the right ``func`` one float above (so ``t > 0.01`` and ``t >= 0.01``
+        both jump at 0.01). A jump restarts the run consistently (cell volumes kept).
+        Undeclared jumps are detected as well: a change of more than
+        ``JUMP_FRACTION`` of the boundary's scale across a step is bisected on the
+        callable; a jump found that way is handled as a declared one.
+    max_step : float, optional
+        Longest step the stepper takes while this callable drives a boundary (s).
+        Guarantee: every excursion of the callable that lasts at least ``max_step``
+        contains a step end, so it is seen and (above the jump threshold) its edges are
+        located. Without it a pulse shorter than the current step can pass unseen.
+    quantity, what : str
+        The physical quantity (units) and the name used in messages.
+
     The callable is probed at ``t = 0`` when wrapped, so a callable that raises or
     returns a non-finite value is reported where it was given.
     """
 
     def __init__(self, func: Callable[[float], float], breakpoints: Sequence[float] = (),
-                 quantity: str = "pressure", what: str = "schedule"):
+                 quantity: str = "pressure", what: str = "schedule", max_step=None):
         if not callable(func):
             raise TypeError(f"{what}: expected a callable t -> value, got {func!r}")
         self.func = func
         self.quantity = quantity
         self.what = what
-        self._bp = tuple(sorted(float(b) for b in breakpoints))
+        bps = []
+        for i, b in enumerate(breakpoints):
+            v = _checked(b, "time", f"{what}: breakpoints[{i}]")
+            bps.append(v)
+        self._bp = tuple(sorted(set(bps)))
+        if max_step is not None:
+            max_step = _checked(max_step, "time", f"{what}: max_step")
+            if not max_step > 0:
+                raise ValueError(f"{what}: max_step must be > 0, got {max_step:g} s")
+        self.max_step = max_step
         self.evaluate(0.0)  # probe
 
     def evaluate(self, t: float) -> float:
@@ -208,6 +245,12 @@ class Function(Schedule):
             raise ValueError(f"{self.what}: the callable returned {v} at t = {t:g} s")
         return v
 
+    def limit(self, t: float, side: str) -> float:
+        """The value just left (``side="left"``) or right of ``t``: the callable one float
+        away from ``t``."""
+        return self.evaluate(math.nextafter(float(t), -math.inf if side == "left"
+                                            else math.inf))
+
     @property
     def breakpoints(self):
         return self._bp
@@ -217,23 +260,43 @@ class Function(Schedule):
         return False
 
     def __call__(self, t: float, side: str = "right") -> float:
+        if float(t) in self._bp:
+            return self.limit(t, side)
         return self.evaluate(t)
 
-    def max_abs(self) -> float:
-        ts = np.concatenate([[0.0], np.asarray(self._bp)])
-        return float(max(abs(self.evaluate(t)) for t in ts))
+    def jumps_at(self, t: float) -> bool:
+        """Do the one-sided values differ at ``t``?"""
+        return self.limit(t, "left") != self.limit(t, "right")
+
+    def max_abs(self, t_end=None) -> float:
+        """Largest magnitude seen at ``t = 0``, on both sides of every breakpoint and, with
+        ``t_end``, on 2001 equally spaced times of ``[0, t_end]`` (a sample: an
+        excursion between samples can be missed; give ``pressure_scale=`` to
+        :func:`peelnet.simulate` when it matters)."""
+        ts = [0.0] + list(self._bp)
+        vals = [abs(self.evaluate(0.0))]
+        for b in self._bp:
+            vals += [abs(self.limit(b, "left")), abs(self.limit(b, "right"))]
+        if t_end is not None and t_end > 0:
+            vals += [abs(self.evaluate(float(t))) for t in np.linspace(0.0, t_end, 2001)]
+        del ts
+        return float(max(vals))
 
     def to_dict(self):
-        return {"kind": "function", "repr": repr(self.func), "breakpoints": list(self._bp)}
+        return {"kind": "function", "repr": repr(self.func), "breakpoints": list(self._bp),
+                "max_step": self.max_step}
 
     def __eq__(self, other):
-        return isinstance(other, Function) and other.func is self.func and other._bp == self._bp
+        return isinstance(other, Function) and other.func is self.func and \
+            other._bp == self._bp and other.max_step == self.max_step
 
     def __hash__(self):
         return id(self.func)
 
     def __repr__(self):
-        return f"Function({self.func!r})"
+        extra = f", breakpoints={list(self._bp)}" if self._bp else ""
+        extra += f", max_step={self.max_step:g}" if self.max_step else ""
+        return f"Function({self.func!r}{extra})"
 
 
 def as_schedule(value, quantity: str, what: str) -> Schedule:

@@ -41,7 +41,12 @@ class SteadySolution:
     iterations : int
         Newton iterations used.
     residual : float
-        Largest relative node mass imbalance at the solution.
+        Largest relative node mass imbalance (or edge-law defect beyond rounding) at the
+        solution.
+    tol : float
+        The tolerance asked for; :func:`steady` raises instead of returning a solution
+        with ``residual > tol``, so ``converged`` is always true for a returned one
+        (a ``SolverError``'s ``.result`` holds the unconverged solution).
     """
 
     network: object
@@ -51,6 +56,12 @@ class SteadySolution:
     residual: float
     time: float = 0.0
     _profiles: dict = None
+    tol: float = 1e-13
+
+    @property
+    def converged(self) -> bool:
+        """Whether ``residual <= tol``."""
+        return self.residual <= self.tol
 
     def pressure(self, node: str) -> float:
         """Pressure (Pa) at node ``node``."""
@@ -263,7 +274,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     SolverError
         Newton did not converge (the message gives the worst node or edge).
     """
-    net.validate()
+    net.validate(steady=True)
     E = _Edges(net, cells)
     edges, nodes, idx, eu, ev = E.names, E.nodes, E.idx, E.u, E.v
     g = net.graph
@@ -415,7 +426,12 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     mag_q = np.abs(inj).copy()
     np.add.at(mag_q, eu, np.abs(q))
     np.add.at(mag_q, ev, np.abs(q))
-    e_node = np.abs(rq[free]) / np.maximum(mag_q[free], floor)
+    # (a node through which only round-off flows, a dead end say, is balanced when its
+    # imbalance is below the rounding its edges' flows carry)
+    rn_q = np.zeros(nn)
+    np.add.at(rn_q, eu, fin["rnd"])
+    np.add.at(rn_q, ev, fin["rnd"])
+    e_node = np.maximum(np.abs(rq[free]) - rn_q[free], 0.0) / np.maximum(mag_q[free], floor)
     e_edge = np.maximum(np.abs(fin["f"] - q) - fin["rnd"], 0.0) / np.maximum(np.abs(q), floor)
     m = float(max(e_node.max(initial=0.0), e_edge.max(initial=0.0)))
     pressures = {n: float(p[idx[n]]) for n in nodes}
@@ -424,8 +440,15 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     for k in E.col:
         e = edges[k]
         profiles[e] = E.columns[e].profile(p[eu[k]], p[ev[k]], p[ectrl[k]])
-    return SteadySolution(network=net, pressures=pressures, flows=flows, iterations=it,
-                          residual=m, time=t, _profiles=profiles or None)
+    sol = SteadySolution(network=net, pressures=pressures, flows=flows, iterations=it,
+                         residual=m, time=t, _profiles=profiles or None, tol=tol)
+    if m > tol:
+        worst = nodes[free[int(np.argmax(e_node))]] if nf and e_node.size else None
+        raise SolverError(f"steady: Newton stopped at a relative imbalance of {m:.2e}, above "
+                          f"tol = {tol:g} (worst at node {worst!r}); the residual no longer "
+                          f"decreases. The best solution found is attached as .result; pass "
+                          f"a larger tol to accept it.", result=sol, worst=worst, residual=m)
+    return sol
 
 
 def _secant_solve(E, p, fixed, free, pos, inj, gsec):

@@ -1,59 +1,88 @@
 r"""The time loop: adaptive implicit steps with Newton, in compiled code.
 
 The discrete network is a DAE in conservative form: ``d/dt V(y) = F(y, t)`` for cells
-(``V`` the stored volume), ``0 = F(y, t)`` for nodes. Steps, with ``V`` conserved:
+(``V`` the stored volume), ``0 = F(y, t)`` for nodes. Each step is a BDF formula of
+order ``k`` (1-5; order 1 is implicit Euler) on the actual past times,
 
-* implicit Euler (``"euler"``): ``V_{n+1} - V_n = h F_{n+1}``;
-* variable-step BDF2 (``"bdf2"``, ratio ``w = h_n / h_{n-1}``):
-  ``V_{n+1} - c_1 V_n + c_2 V_{n-1} = h (1+w)/(1+2w) F_{n+1}`` with
-  ``c_1 = (1+w)^2/(1+2w)``, ``c_2 = w^2/(1+2w)``.
+    ``V(y_{n+1}) - Vhist = h_b F(y_{n+1})``,   ``h_b = 1 / sum_j 1/(t_{n+1} - t_{n+1-j})``,
 
-Both are L-stable. Implicit Euler keeps the discrete maximum principle for any step
-(monotone fluxes, increasing storage); BDF2 does not guarantee it (its ``-c_2`` weight)
-and is measured instead (``tests/test_stepper.py``). Boundary volumes are integrated with
-the same formula as ``V``, so ``sum V - sum B`` is invariant up to the Newton residual.
+solved by Newton. ``"bdf"`` varies the order (as DASSL and CVODE do), ``"bdf2"`` and
+``"euler"`` fix it. Implicit Euler keeps the discrete maximum principle for any step;
+BDF2-5 do not guarantee it (measured instead, ``benchmarks/stress.py``).
 
-Local errors come from divided differences of the accepted history (the predictor
-difference): ``h/(h+h_1) (y - P_1)`` for Euler and
-``h (h+h_1) / ((2h+h_1)(h+h_1+h_2)) (y - P_2)`` for BDF2, measured in the weighted RMS
-norm ``|e_i| / (atol + rtol max(|y_n|, |y_{n+1}|))``. After a restart (start, or a
-schedule breakpoint) Euler's first step compares with ``h y'_n``.
+**Economics** (as in CVODE and IDA): the iteration matrix ``dV/dy - h_b dF/dy`` and its
+factors are kept across Newton iterations and steps -- refreshed when ``h_b`` has
+changed by more than ``DGMAX``, after ``MSBP`` steps, when the active set changed, or
+when the iteration fails to converge with it; a correction computed with an old
+``h_b`` is scaled by ``2 / (1 + h_b / h_b,J)``. Convergence is judged from the
+increments and their contraction rate (kept across steps).
 
-:func:`advance` runs steps until ``t_stop``, a breakpoint it must land on, a callable
-boundary value it needs from Python, a step budget, or a failure, and returns a status.
-All loop state lives in the ``st``/``ist`` arrays and the history, so a call can resume
-where the previous one returned.
+**Exact mass balance under inexact Newton**: the stored volumes are *booked* from the
+fluxes of the last evaluated iterate, ``V_{n+1} = Vhist + h_b F`` for every cell, and
+the residual imbalance of every junction is booked into the cell of one of its peeling
+faces (or out through the boundary its manifolds reach). Boundary volumes are
+integrated with the same formula, so ``sum V - sum B`` is invariant to round-off
+whatever the Newton tolerance; the pressures then agree with the booked volumes to the
+Newton tolerance (reported as ``volume_defect``).
+
+**Outputs** are interpolated from the BDF polynomial of the step that passes them
+(volumes and boundary volumes with the same weights, so the mass balance holds exactly
+at saved times); only schedule breakpoints are landed on.
+
+**Consistent re-initialisation**: at the start and after every jump of a boundary value
+(declared, or located by the driver on a callable), the cell volumes are conserved, the
+cell pressures follow from the area law under the new control pressures and the node
+pressures from their balance (Newton with ``h_b = 0`` on the cells), and the history
+restarts at order 1 with a short step. A valve slammed shut by a pressure step keeps
+its fluid at first and pushes it out in the following steps.
+
+:func:`advance` runs steps until ``t_stop``, a boundary value it needs from Python, a
+full output or event buffer, a step budget, or a failure, and returns a status. All
+loop state lives in the ``st``/``ist`` arrays, the history and the active set, so a
+call resumes where the previous one returned; statistics live in ``cnt``.
 """
 
 from __future__ import annotations
 
 import math
 from collections import namedtuple
+from enum import IntEnum
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import as_struct, jit
 from .gap import law_eval
 from .kernels import assemble, assemble_step, schedule_value
-from .linalg import back_substitute, factor, solve, solve_nodes
+from .linalg import back_substitute, factor, solve_nodes
 
-# ---- option slots (fo: float options, io: int options) ---------------------------------
-RTOL, ATOL, DT_MAX, DT_MIN, SAFETY, FAC_MAX, FAC_MIN, KAPPA, MASS_TOL, FLUSH, H_RESTART, \
-    P_WET, FIXED = range(13)
-N_FO = 13
-METHOD, MAXIT, REUSE, MAX_STEPS, N_CH_MON, ACTIVE, BUFFER = range(7)
-N_IO = 7
 
-# ---- state slots (st: floats, ist: ints) -----------------------------------------------
-T, H, H_KEEP, ATOL_EFF, PMAX, FUN_T, T_REQ, LAST_ERR, JAC_HB, LAST_DX = range(10)
-N_ST = 10
-NHIST, STEPS, REJECTED, NEWTON, NJAC, NFAC, NRES, NFAIL, JAC_VALID, NEV, ORDER, \
-    CALL_STEPS, FAIL_WHERE, NBREACH, ACTIVE_CELLS, KORD, NSAME, NREJ_ROW = range(18)
-NORD = 18          # NORD + k - 1: accepted steps taken at order k (k = 1..5)
-N_IST = 23
+def _layout(name, names):
+    """An IntEnum of array slots generated from one list of names (``len()`` gives the
+    array size; numba reads the members as constants)."""
+    return IntEnum(name, names, start=0, module=__name__)
 
-# ---- status codes ----------------------------------------------------------------------
-DONE, NEED_BC, BUDGET, FAIL_STEP, FAIL_NONFINITE, EVENTS_FULL = range(6)
+
+#: float options
+FO = _layout("FO", "RTOL ATOL DT_MAX DT_MIN SAFETY FAC_MAX FAC_MIN KAPPA FLUSH H_RESTART "
+                   "P_WET FIXED DGMAX REINIT_TOL")
+#: integer options
+IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG FINAL_BOOK")
+#: float loop state
+ST = _layout("ST", "T H H_KEEP ATOL_EFF PMAX FUN_T T_REQ LAST_ERR JAC_HB LAST_DX CRATE "
+                   "UNBOOKED P_SCALE")
+#: integer loop state
+IST = _layout("IST", "NHIST JAC_VALID NEV ORDER CALL_STEPS FAIL_WHERE ACTIVE_CELLS KORD NSAME "
+                     "NREJ_ROW ACT_VER JAC_VER JAC_STEP FUN_SIDE SIDE_REQ NEED_REINIT "
+                     "OUT_NEXT OUT_N")
+#: statistics
+CNT = _layout("CNT", "STEPS REJECTED NEWTON NJAC NFAC NRES NFAIL NBREACH ORD1 ORD2 ORD3 ORD4 "
+                     "ORD5 NREINIT REINIT_FAIL FULL_SET NINTERP")
+
+#: status codes of :func:`advance`
+Status = _layout("Status", "DONE NEED_BC BUDGET FAIL_STEP FAIL_NONFINITE EVENTS_FULL OUT_FULL")
+DONE, NEED_BC, BUDGET, FAIL_STEP, FAIL_NONFINITE, EVENTS_FULL, OUT_FULL = (
+    Status.DONE, Status.NEED_BC, Status.BUDGET, Status.FAIL_STEP, Status.FAIL_NONFINITE,
+    Status.EVENTS_FULL, Status.OUT_FULL)
 STATUS_TEXT = {
     DONE: "reached the stop time",
     NEED_BC: "needs callable boundary values",
@@ -61,12 +90,21 @@ STATUS_TEXT = {
     FAIL_STEP: "step size fell below the minimum (Newton or error test kept failing)",
     FAIL_NONFINITE: "non-finite values in the solution",
     EVENTS_FULL: "event buffer full",
+    OUT_FULL: "output buffer full",
 }
+#: sides of a boundary value at a breakpoint
+LEFT, RIGHT = 1, 0
+
+#: where the last Newton failure happened (``IST.FAIL_WHERE``)
+FAIL_TEXT = {0: "", 1: "singular iteration matrix", 2: "non-finite Newton increment",
+             3: "Newton diverged", 4: "Newton did not converge in the iteration limit"}
 
 #: method name -> highest BDF order (BDF1 is implicit Euler; "bdf" varies the order)
 METHODS = {"euler": 1, "bdf2": 2, "bdf": 5}
 #: history rows kept: the order-(k+1) error estimate of BDF-5 needs 7 past states
 N_HIST = 7
+#: active-set retries of one step before it is redone on the full set
+MAX_BREACH = 4
 
 #: A cell counts as wet for front tracking above this fraction of the pressure at the
 #: channel end being filled: it skips the partly filled front cell and its precursor,
@@ -76,10 +114,13 @@ FRONT_REL = 0.03
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
                            "R", "dx", "y", "ypred", "err", "Vhist", "scale", "ydot",
-                           "funvals", "bvals", "bnew"])
+                           "funvals", "bvals", "bnew", "dVJ", "dVcJ", "inc"])
 Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir", "bps",
                              "bp_jump"])
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
+#: interpolated outputs: all requested times, and a buffer of rows (time, pressures,
+#: booked volumes, boundary volumes) drained by the driver
+Out = namedtuple("Out", ["times", "T", "Y", "V", "B"])
 Mon = namedtuple("Mon", ["ch_off", "z_end", "w_first", "w_last", "cell_z", "k_s", "k_e",
                          "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
                          # valves: centre cell, control slot, squeeze, law constants, floor,
@@ -101,7 +142,17 @@ def make_work(system, n_fun_vals: int) -> Work:
                 V=z(K.n_cells), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
                 cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
                 ypred=z(n_p), err=z(n_p), Vhist=z(K.n_cells), scale=z(n_p), ydot=z(n_p),
-                funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd))
+                funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd),
+                dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p))
+
+
+def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
+    """Output buffer for the interpolated states at ``times`` (sorted)."""
+    row = n_p + n_cells + n_bnd + 1
+    n_buf = int(max(1, min(256, budget_floats // max(row, 1), len(times) or 1)))
+    return Out(times=np.ascontiguousarray(times, dtype=float), T=np.zeros(n_buf),
+               Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_cells)),
+               B=np.zeros((n_buf, n_bnd)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -110,6 +161,8 @@ def make_work(system, n_fun_vals: int) -> Work:
 
 @jit
 def _fill_bc(S, Wk, n_p, t, from_left):
+    """Boundary values at ``t`` (the limit from the left at a knot when ``from_left``);
+    callables come from ``Wk.funvals``, filled by the driver for that time and side."""
     n_b = S.is_fun.size
     for b in range(n_b):
         if S.is_fun[b]:
@@ -124,21 +177,25 @@ def _fill_bc(S, Wk, n_p, t, from_left):
 
 
 @jit
+def _needs_bc(S, st, ist, t, side):
+    """Do callables need evaluating at ``(t, side)``? Sets the request if so."""
+    for b in range(S.is_fun.size):
+        if S.is_fun[b]:
+            if st[ST.FUN_T] == t and ist[IST.FUN_SIDE] == side:
+                return False
+            st[ST.T_REQ] = t
+            ist[IST.SIDE_REQ] = side
+            return True
+    return False
+
+
+@jit
 def _wrms(x, scale, n):
     s = 0.0
     for i in range(n):
         r = x[i] / scale[i]
         s += r * r
     return math.sqrt(s / max(n, 1))
-
-
-@jit
-def _residual(K, Wk, hb, n_p):
-    nc = K.n_cells
-    for i in range(nc):
-        Wk.R[i] = Wk.V[i] - Wk.Vhist[i] - hb * Wk.F[i]
-    for i in range(nc, n_p):
-        Wk.R[i] = -hb * Wk.F[i]
 
 
 @jit
@@ -217,6 +274,99 @@ def _is_src(K, j):
 
 
 @jit
+def _set_active(K, A, P, io, ist):
+    """Active set of the coming step from the current pressures ``P`` (and the boundary
+    values at the step's end): the nonzero cells of each channel plus ``B`` dry cells on
+    either side, the end cells next to a node under pressure, every node on a manifold,
+    a source, or a channel that reaches it. Channels with valves or a pre-wet gap stay
+    fully active. The set only grows (by ``2 B`` cells beyond what is needed, so that it
+    changes every few cells the front moves, not every step: a changed set costs a new
+    iteration matrix); ``IST.ACT_VER`` counts its changes. With the active set switched
+    off, everything is active."""
+    B = io[IO.BUFFER]
+    n_ch = K.ch_off.size - 1
+    for c in range(n_ch):
+        A.lo0[c] = A.lo[c]
+        A.hi0[c] = A.hi[c]
+    for j in range(A.node_on.size):
+        A.on0[j] = A.node_on[j]
+    if io[IO.ACTIVE] == 0:
+        for c in range(n_ch):
+            A.lo[c] = 0
+            A.hi[c] = K.ch_off[c + 1] - K.ch_off[c]
+        for j in range(A.node_on.size):
+            A.node_on[j] = 1
+    else:
+        for c in range(n_ch):
+            o = K.ch_off[c]
+            n = K.ch_off[c + 1] - o
+            if K.ch_fixed[c] == 1:
+                A.lo[c] = 0
+                A.hi[c] = n
+                continue
+            i0 = -1
+            for i in range(n):
+                if P[o + i] != 0.0:
+                    i0 = i
+                    break
+            lo = n
+            hi = 0
+            if i0 >= 0:
+                i1 = i0
+                for i in range(n - 1, i0 - 1, -1):
+                    if P[o + i] != 0.0:
+                        i1 = i
+                        break
+                lo = max(0, i0 - B)
+                hi = min(n, i1 + 1 + B)
+            us = K.ch_uslot[c]
+            vs = K.ch_vslot[c]
+            if us >= 0 and P[us] != 0.0:
+                lo = 0
+                hi = max(hi, min(n, B))
+            if vs >= 0 and P[vs] != 0.0:
+                hi = n
+                lo = min(lo, max(0, n - B))
+            lo0 = A.lo0[c]
+            hi0 = A.hi0[c]
+            if hi <= lo:
+                lo = lo0
+                hi = hi0
+            elif hi0 > lo0:
+                if lo < lo0:
+                    lo = max(0, lo - 2 * B)
+                else:
+                    lo = lo0
+                if hi > hi0:
+                    hi = min(n, hi + 2 * B)
+                else:
+                    hi = hi0
+            if hi <= lo:
+                lo = 0
+                hi = 0
+            A.lo[c] = lo
+            A.hi[c] = hi
+        _nodes_follow(K, A, P, B)
+    changed = False
+    for c in range(n_ch):
+        if A.lo[c] != A.lo0[c] or A.hi[c] != A.hi0[c]:
+            changed = True
+            break
+    if not changed:
+        for j in range(A.node_on.size):
+            if A.node_on[j] != A.on0[j]:
+                changed = True
+                break
+    if changed or ist[IST.ACT_VER] == 0:
+        ist[IST.ACT_VER] += 1
+        _build_faces(K, A)
+    total = 0
+    for c in range(n_ch):
+        total += A.hi[c] - A.lo[c]
+    return total
+
+
+@jit
 def _build_faces(K, A):
     """The list of active faces: faces inside each channel's active range, its node
     faces when the range reaches the channel ends, and every manifold."""
@@ -246,67 +396,7 @@ def _build_faces(K, A):
 
 
 @jit
-def _set_active(K, A, P, io):
-    """Active set of the coming step from the current pressures ``P`` (and the boundary
-    values at the step's end): the nonzero cells of each channel plus ``B`` dry cells on
-    either side, the end cells next to a node under pressure, every node on a manifold,
-    a source, or a channel that reaches it. Channels with valves or a pre-wet gap stay
-    fully active. With the active set switched off, everything is active."""
-    B = io[BUFFER]
-    n_ch = K.ch_off.size - 1
-    total = 0
-    if io[ACTIVE] == 0:
-        for c in range(n_ch):
-            A.lo[c] = 0
-            A.hi[c] = K.ch_off[c + 1] - K.ch_off[c]
-        for j in range(A.node_on.size):
-            A.node_on[j] = 1
-        _build_faces(K, A)
-        return K.n_cells
-    for c in range(n_ch):
-        o = K.ch_off[c]
-        n = K.ch_off[c + 1] - o
-        if K.ch_fixed[c] == 1:
-            A.lo[c] = 0
-            A.hi[c] = n
-            continue
-        i0 = -1
-        for i in range(n):
-            if P[o + i] != 0.0:
-                i0 = i
-                break
-        lo = n
-        hi = 0
-        if i0 >= 0:
-            i1 = i0
-            for i in range(n - 1, i0 - 1, -1):
-                if P[o + i] != 0.0:
-                    i1 = i
-                    break
-            lo = max(0, i0 - B)
-            hi = min(n, i1 + 1 + B)
-        us = K.ch_uslot[c]
-        vs = K.ch_vslot[c]
-        if us >= 0 and P[us] != 0.0:
-            lo = 0
-            hi = max(hi, min(n, B))
-        if vs >= 0 and P[vs] != 0.0:
-            hi = n
-            lo = min(lo, max(0, n - B))
-        if hi <= lo:
-            lo = 0
-            hi = 0
-        A.lo[c] = lo
-        A.hi[c] = hi
-    _nodes_follow(K, A, P, B)
-    _build_faces(K, A)
-    for c in range(n_ch):
-        total += A.hi[c] - A.lo[c]
-    return total
-
-
-@jit
-def _breach(K, A, y, P, thr, B):
+def _breach(K, A, y, P, thr, B, ist):
     """After a step: is pressure above ``thr`` at the edge of the active set (where the
     sealed boundary of the set would have let fluid through)? Extends the set there and
     returns True, so the step is redone."""
@@ -341,6 +431,7 @@ def _breach(K, A, y, P, thr, B):
                 P[nc + j] = y[nc + j]
         _nodes_follow(K, A, P, B)
         _build_faces(K, A)
+        ist[IST.ACT_VER] += 1
     return any_
 
 
@@ -378,147 +469,69 @@ def _inverse_J(target, U0, alpha, Uc, Jc, Ic, thin, guess):
 
 
 @jit
-def _kirchhoff_update(K, A, y, dx):
-    """Newton update of free nodes joined only by channels, taken in potential space.
+def _kirchhoff_target(K, j, p, dxi):
+    """Potential-space increment at free node ``j`` for the linear step ``dxi``:
+    ``Phi^-1(Phi(p) + K(p) dxi) - p`` in the law of the node's most conductive peeling
+    face at ``p``; ``nan`` when the node has none (or only valve laws)."""
+    best = -1.0
+    l = -1
+    for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
+        f = K.node_face[k]
+        lf = K.face_law[f]
+        if K.law_Ul[lf] > 0.0:
+            continue            # valve laws: no plain potential to invert
+        r = law_eval(p, 0.0, K.law_U0[lf], K.law_alpha[lf], 0.0, K.law_Uc[lf],
+                     K.law_Jc[lf], K.law_Ic[lf], K.law_thin[lf])
+        g = K.law_k[lf] * r[3] / K.face_d[f]
+        if g > best:
+            best = g
+            l = lf
+    if l < 0:
+        return np.nan, 0.0
+    r = law_eval(p, 0.0, K.law_U0[l], K.law_alpha[l], 0.0, K.law_Uc[l], K.law_Jc[l],
+                 K.law_Ic[l], K.law_thin[l])
+    target = r[4] + r[3] * K.law_alpha[l] * dxi
+    if not target > 0.0:
+        return np.nan, best
+    pn = _inverse_J(target, K.law_U0[l], K.law_alpha[l], K.law_Uc[l], K.law_Jc[l],
+                    K.law_Ic[l], K.law_thin[l], p + dxi)
+    return pn - p, best
+
+
+@jit
+def _kirchhoff_update(K, LP, A, y, dx):
+    """Newton update of node pressures set by peeling channels, taken in potential space.
 
     The linear step ``dp`` becomes ``p_new = Phi^-1(Phi(p) + K(p) dp)`` in the law of
     the node's most conductive channel at ``p`` (same first order, so quadratic
     convergence is kept): a node fed into dry channels, where ``K(p) ~ 0`` and the
     plain update overshoots by orders of magnitude, lands near the right potential at
-    once. ``dx`` is overwritten with the actual increment.
+    once. This applies to free nodes joined only by channels, and to the common
+    pressure of each floating manifold cluster (its manifolds cancel in the cluster's
+    balance, so channels set it): the member with the most conductive channel gives the
+    shift, which every member takes. ``dx`` is overwritten with the actual increments.
     """
     nc = K.n_cells
     for j in range(K.node_law.size):
         if K.node_law[j] < 0 or A.node_on[j] == 0:
             continue
         i = nc + j
-        p = y[i]
+        d, _ = _kirchhoff_target(K, j, y[i], dx[i])
+        if np.isfinite(d):
+            dx[i] = d
+    for c in range(LP.cl_root.size):
         best = -1.0
-        l = -1
-        for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
-            f = K.node_face[k]
-            lf = K.face_law[f]
-            if K.law_Ul[lf] > 0.0:
-                continue            # valve laws: no plain potential to invert
-            r = law_eval(p, 0.0, K.law_U0[lf], K.law_alpha[lf], 0.0, K.law_Uc[lf],
-                         K.law_Jc[lf], K.law_Ic[lf], K.law_thin[lf])
-            g = K.law_k[lf] * r[3] / K.face_d[f]
-            if g > best:
+        shift = 0.0
+        for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+            j = LP.cl_mem[k]
+            i = nc + j
+            d, g = _kirchhoff_target(K, j, y[i], dx[i])
+            if np.isfinite(d) and g > best:
                 best = g
-                l = lf
-        if l < 0:
-            continue
-        r = law_eval(p, 0.0, K.law_U0[l], K.law_alpha[l], 0.0, K.law_Uc[l], K.law_Jc[l],
-                     K.law_Ic[l], K.law_thin[l])
-        target = r[4] + r[3] * K.law_alpha[l] * dx[i]
-        if target > 0.0:
-            pn = _inverse_J(target, K.law_U0[l], K.law_alpha[l], K.law_Uc[l], K.law_Jc[l],
-                            K.law_Ic[l], K.law_thin[l], p + dx[i])
-            dx[i] = pn - p
-
-
-@jit
-def _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, reuse):
-    """Solve the implicit step for ``Wk.y`` (starting from it). Returns 0 on success.
-
-    ``reuse``: simplified Newton (keep the Jacobian while the increments contract).
-    """
-    maxit = io[MAXIT]
-    kappa = fo[KAPPA]
-    flush = fo[FLUSH]
-    nold = 0.0
-    rate = -1.0
-    inc_ok = False
-    y = Wk.y
-    polish = False
-    jac_now = False      # Jacobian assembled at the iterate the last increment came from
-    for it in range(maxit + 1):
-        for i in range(n_p):
-            Wk.P[i] = y[i]
-        need_jac = False
-        if not inc_ok:
-            need_jac = (not reuse) or ist[JAC_VALID] == 0
-        if polish:
-            need_jac = True
-        if need_jac or st[JAC_HB] != hb:
-            # a new Jacobian (or a reused one at a new step size) is assembled into Jd
-            need_jac = True
-        assemble_step(K, A, Wk.P, Wk.q, need_jac, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
-                      Wk.cG, Wk.cJ)
-        ist[NRES] += 1
-        if inc_ok:
-            # increments have converged; accept once the global mass defect is negligible:
-            # the books cover cells and junctions (a flow inlet is booked with the flow
-            # that actually left it, so its own row does not count)
-            sres = 0.0
-            svol = 0.0
-            for i in range(n_p):
-                sres += Wk.R[i]
-            for k in range(K.src_row.size):
-                sres -= Wk.R[K.src_row[k]]
-            for i in range(K.n_cells):
-                svol += abs(Wk.V[i])
-            for b in range(Wk.bflux.size):
-                svol += hb * abs(Wk.bflux[b])
-            if abs(sres) <= fo[MASS_TOL] * svol:
-                return 0
-            # a (simplified-Newton) state whose mass defect is not yet negligible: one
-            # step with a fresh Jacobian converges it quadratically
-            polish = True
-            if it == maxit:
-                ist[FAIL_WHERE] = 4
-                return 1
-            assemble_step(K, A, Wk.P, Wk.q, True, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
-                          Wk.bflux, Wk.cG, Wk.cJ)
-            need_jac = True
-        if it == maxit:
-            return 1
-        if need_jac:
-            jac_now = True
-            ist[NJAC] += 1
-            ist[JAC_VALID] = 1
-            st[JAC_HB] = hb
-            ist[NFAC] += 1
-            if factor(LP, LW, Wk.Jd, A, hb) != 0:
-                ist[JAC_VALID] = 0
-                ist[FAIL_WHERE] = 1
-                return 1
-        for i in range(n_p):
-            Wk.R[i] = -Wk.R[i]
-        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx, A)
-        _kirchhoff_update(K, A, y, Wk.dx)       # before the cells follow the nodes
-        back_substitute(LP, LW, Wk.dx, A)
-        ist[NEWTON] += 1
-        for i in range(n_p):
-            yi = y[i] + Wk.dx[i]
-            if abs(yi) < flush:
-                yi = 0.0
-            y[i] = yi
-        nd = _wrms(Wk.dx, Wk.scale, n_p)
-        st[LAST_DX] = nd
-        if not np.isfinite(nd):
-            ist[JAC_VALID] = 0
-            ist[FAIL_WHERE] = 2
-            return 1
-        if it > 0:
-            rate = nd / nold if nold > 0 else 0.0
-            if rate >= 0.9:
-                if reuse and not jac_now:
-                    # slow with a Jacobian from an earlier iterate: take a fresh one here
-                    # and go on (full Newton from this iterate)
-                    ist[JAC_VALID] = 0
-                    nold = nd
-                    rate = -1.0
-                    jac_now = True
-                    continue
-                ist[FAIL_WHERE] = 3
-                return 1
-        jac_now = False
-        if nd == 0.0 or (rate >= 0.0 and rate / (1.0 - rate) * nd < kappa) or \
-                (rate < 0.0 and nd < 0.1 * kappa):
-            inc_ok = True
-        nold = nd
-    return 1
+                shift = d - dx[i]
+        if best > 0.0:
+            for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+                dx[nc + LP.cl_mem[k]] += shift
 
 
 @jit
@@ -535,10 +548,10 @@ def _zero_inactive(K, A, y):
 
 
 @jit
-def _ydot(K, LP, LW, Wk, ist, n_p):
+def _ydot(K, LP, LW, Wk, cnt, n_p):
     """y' at the current P (cells: F / V'; nodes: 0) for the restart error estimate."""
     assemble(K, Wk.P, Wk.q, True, Wk.F, Wk.dF, Wk.V, Wk.dV, Wk.bflux, Wk.cu, Wk.cG, Wk.cJ)
-    ist[NRES] += 1
+    cnt[CNT.NRES] += 1
     for i in range(K.n_cells):
         Wk.ydot[i] = Wk.F[i] / Wk.dV[K.cell_pos[i, 0]]
     for i in range(K.n_cells, n_p):
@@ -600,9 +613,9 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
     their minimum inside). The time is interpolated inside the step with ``front^2``
     linear in time (fronts move like sqrt(t)).
     """
-    pwet = fo[P_WET]
+    pwet = fo[FO.P_WET]
     rel = FRONT_REL
-    for c in range(io[N_CH_MON]):
+    for c in range(io[IO.N_CH_MON]):
         o = Mo.ch_off[c]
         e = Mo.ch_off[c + 1]
         n = e - o
@@ -634,12 +647,11 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
                 if f > prev:
                     tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
                     tt = min(max(tt, t0), t1)
-                m = ist[NEV]
-                if m < Mo.ev_t.size:
-                    Mo.ev_t[m] = tt
-                    Mo.ev_kind[m] = side
-                    Mo.ev_elem[m] = c
-                    ist[NEV] = m + 1
+                m = ist[IST.NEV]        # room for one event per channel and valve
+                Mo.ev_t[m] = tt              # is kept by advance (EVENTS_FULL)
+                Mo.ev_kind[m] = side
+                Mo.ev_elem[m] = c
+                ist[IST.NEV] = m + 1
             Mo.done_s[c] = 1
             Mo.done_e[c] = 1
         if side == 0:
@@ -659,12 +671,11 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
             if c != c0:
                 tt = t0 + (t1 - t0) * (thr - c0) / (c - c0)
                 tt = min(max(tt, t0), t1)
-            m = ist[NEV]
-            if m < Mo.ev_t.size:
-                Mo.ev_t[m] = tt
-                Mo.ev_kind[m] = EV_VALVE_CLOSED if st_ == 0 else EV_VALVE_OPENED
-                Mo.ev_elem[m] = v
-                ist[NEV] = m + 1
+            m = ist[IST.NEV]
+            Mo.ev_t[m] = tt
+            Mo.ev_kind[m] = EV_VALVE_CLOSED if st_ == 0 else EV_VALVE_OPENED
+            Mo.ev_elem[m] = v
+            ist[IST.NEV] = m + 1
             Mo.v_state[v] = 1 - st_
         Mo.v_prev[v] = c
 
@@ -686,12 +697,8 @@ def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
     return min(max(c, 0.0), 1.0)
 
 
-# ---------------------------------------------------------------------------------------
-# the loop
-# ---------------------------------------------------------------------------------------
-
 @jit
-def _order_errors(Wk, Y, Tn, xs, dd, t_new, k, nh, kmax, n_p):
+def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
     """Normalised local errors the step just taken would have had at orders k-1 and k+1.
 
     The BDF-m local error is ``f[t_new, Tn[0..m]] prod_{j<m} (t_new - Tn[j]) / alpha_0(m)``
@@ -713,44 +720,568 @@ def _order_errors(Wk, Y, Tn, xs, dd, t_new, k, nh, kmax, n_p):
     for m in range(1, k):
         pm *= t_new - xs[m]
     pp = pm * (t_new - xs[k]) * (t_new - xs[k + 1])
+    # the top divided differences are fixed combinations of the values:
+    # f[x_0..x_m] = sum_j y_j / prod_{i != j} (x_j - x_i)
+    wm = np.zeros(N_HIST + 1)
+    wp = np.zeros(N_HIST + 1)
+    for j in range(k + 1):
+        d = 1.0
+        for i in range(k + 1):
+            if i != j:
+                d *= xs[j] - xs[i]
+        wm[j] = pm / am / d
+    if M == k + 2:
+        for j in range(M + 1):
+            d = 1.0
+            for i in range(M + 1):
+                if i != j:
+                    d *= xs[j] - xs[i]
+            wp[j] = pp / ap / d
     sm = 0.0
     sp = 0.0
     for i in range(n_p):
-        dd[0] = Wk.y[i]
-        for m in range(1, M + 1):
-            dd[m] = Y[m - 1, i]
-        for j in range(1, M + 1):
-            for m in range(M, j - 1, -1):
-                dd[m] = (dd[m] - dd[m - 1]) / (xs[m] - xs[m - j])
+        cell = i < nc                    # cells on their volumes, nodes on pressure
         if k >= 2:
-            r = dd[k] * pm / am / Wk.scale[i]
+            if cell:
+                r = wm[0] * Wk.V[i]
+                for j in range(1, k + 1):
+                    r += wm[j] * Vh[j - 1, i]
+            else:
+                r = wm[0] * Wk.y[i]
+                for j in range(1, k + 1):
+                    r += wm[j] * Y[j - 1, i]
+            r /= Wk.scale[i]
             sm += r * r
         if M == k + 2:
-            r = dd[k + 2] * pp / ap / Wk.scale[i]
+            if cell:
+                r = wp[0] * Wk.V[i]
+                for j in range(1, M + 1):
+                    r += wp[j] * Vh[j - 1, i]
+            else:
+                r = wp[0] * Wk.y[i]
+                for j in range(1, M + 1):
+                    r += wp[j] * Y[j - 1, i]
+            r /= Wk.scale[i]
             sp += r * r
     em = math.sqrt(sm / max(n_p, 1)) if k >= 2 else -1.0
     ep = math.sqrt(sp / max(n_p, 1)) if M == k + 2 else -1.0
     return em, ep
 
 
+# a falling cell volume may close at most this fraction of its sliver above a floor per
+# Newton iteration (see _storage_update)
+FLOOR_STEP = 0.1
+
+
+
 @jit
-def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
+def _storage_update(K, A, Wk, y, dx, n_p):
+    """Newton update of the cells in storage space (Newton on the cell volumes; their
+    volume increments go to ``Wk.inc``).
+
+    The linear step gives each cell the volume ``V + dV/dp dp + dV/dpc dpc`` with the
+    storage derivatives of the iteration matrix (so this is Newton -- or, with a kept
+    matrix, modified Newton -- on the volumes, as IDA runs on volumes); its pressure is
+    the exact inverse of the area law at the new control pressure. Where the area law
+    is linear this is the plain pressure update. Where it is not -- the contact floor a
+    dry cell ahead of a front sits on -- a step in pressure overshoots by orders of
+    magnitude (the storage is 4x steeper just above the floor), a step in volume does
+    not.
+
+    A falling volume that reaches below the open law keeps the plain pressure update on
+    the contact floor (the law is convex: the pressure step approaches from above and
+    cannot overshoot). On a valve's leak floor, where the plain step approaches only
+    linearly (``p -> -inf`` as ``V -> V_floor``), the volume step is used, limited to
+    close at most ``FLOOR_STEP`` of the sliver the cell holds above the floor per
+    iteration. ``Wk.inc`` gets the linear volume change for the convergence test
+    either way.
+    """
+    n_ch = K.ch_off.size - 1
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        for i in range(o + A.lo[ch], o + A.hi[ch]):
+            l = K.cell_law[i]
+            c = K.cell_ctrl[i]
+            beta = K.cell_beta[i]
+            pc = 0.0
+            dpc = 0.0
+            if c >= 0:
+                pc = y[c] if c < n_p else Wk.P[c]
+                dpc = dx[c] if c < n_p else 0.0
+            wa = K.cell_w[i] * K.law_pir2[l]
+            dv = Wk.dVJ[i] * dx[i] + Wk.dVcJ[i] * dpc
+            u = Wk.V[i] / wa
+            ut = u + dv / wa
+            Uc = K.law_Uc[l]
+            Ul = K.law_Ul[l]
+            if dv < 0.0 and ut < Uc:
+                if not (Ul > 0.0 and u > Ul):
+                    # onto the contact floor (or at/below a floor): the plain pressure
+                    # update -- the law is convex there, so it approaches from above
+                    Wk.inc[i] = dv
+                    continue
+                # onto a valve's leak floor: the law flattens onto it (p -> -inf as
+                # V -> V_floor), and the plain pressure step approaches it only
+                # linearly (a slammed valve cell took hundreds of iterations); the
+                # volume step is limited to close FLOOR_STEP of the cell's sliver above
+                # the floor per iteration (Newton in log(V - V_floor), quadratic close by)
+                lim = Ul + FLOOR_STEP * (u - Ul)
+                if ut < lim:
+                    ut = lim
+            if ut >= Uc:
+                X = ut
+            elif Ul > 0.0:
+                D = Uc - Ul
+                X = Ul + 2.0 * D - D * D / (ut - Ul)
+            else:
+                X = 2.0 * Uc - Uc * Uc / ut
+            dx[i] = (X - K.law_U0[l] + beta * (pc + dpc)) / K.law_alpha[l] - y[i]
+            Wk.inc[i] = dv
+
+
+@jit
+def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, cfe):
+    """Solve ``R(y) = 0`` for ``Wk.y`` (starting from it). Returns 0 on success, else the
+    failure code (also in ``IST.FAIL_WHERE``).
+
+    ``fresh``: assemble and factor the iteration matrix at the first iterate (at every
+    iterate when ``reinit``); otherwise the kept factors are used, with the correction
+    scaled for a changed ``h_b``. Converged when the increment, times the contraction
+    rate and ``cfe`` (its weight in the local error estimate), is below ``KAPPA`` of
+    the error tolerance. ``Wk.V``, ``Wk.R`` and ``Wk.bflux`` are left as evaluated at
+    the last iterate (the booking of :func:`_book` uses them).
+    """
+    maxit = io[IO.MAXIT]
+    if not fresh:
+        maxit = min(maxit, 4)          # a stale matrix gets a few tries, then a fresh one
+    kappa = fo[FO.REINIT_TOL] if reinit else fo[FO.KAPPA]
+    crate = 1.0          # the rate is measured within each solve (not carried over)
+    nold = 0.0
+    y = Wk.y
+    flush = fo[FO.FLUSH]
+    for it in range(maxit):
+        for i in range(n_p):
+            Wk.P[i] = y[i]
+        want = fresh and (it == 0 or reinit)
+        assemble_step(K, A, Wk.P, Wk.q, want, hc, hn, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
+                      Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+        cnt[CNT.NRES] += 1
+        if want:
+            cnt[CNT.NJAC] += 1
+            cnt[CNT.NFAC] += 1
+            crate = 1.0
+            ist[IST.JAC_VALID] = 0 if reinit else 1
+            st[ST.JAC_HB] = hc
+            ist[IST.JAC_VER] = ist[IST.ACT_VER]
+            ist[IST.JAC_STEP] = cnt[CNT.STEPS]
+            if factor(LP, LW, Wk.Jd, A, hn) != 0:
+                ist[IST.JAC_VALID] = 0
+                ist[IST.FAIL_WHERE] = 1
+                return 1
+        s = -1.0
+        if not reinit and st[ST.JAC_HB] != hc:
+            s = -2.0 / (1.0 + hc / st[ST.JAC_HB])
+        for i in range(n_p):
+            Wk.R[i] *= s
+        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx, A)
+        _kirchhoff_update(K, LP, A, y, Wk.dx)   # before the cells follow the nodes
+        back_substitute(LP, LW, Wk.dx, A)
+        for i in range(n_p):
+            Wk.inc[i] = Wk.dx[i] if i >= K.n_cells else 0.0
+        _storage_update(K, A, Wk, y, Wk.dx, n_p)
+        for i in range(n_p):
+            Wk.R[i] /= s                        # R as evaluated (booking needs it)
+        cnt[CNT.NEWTON] += 1
+        for i in range(n_p):
+            yi = y[i] + Wk.dx[i]
+            if abs(yi) < flush:
+                yi = 0.0
+            y[i] = yi
+        nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure
+        st[ST.LAST_DX] = nd
+        if io[IO.DEBUG] == 1:
+            w = 0
+            for i in range(n_p):
+                if abs(Wk.inc[i] / Wk.scale[i]) > abs(Wk.inc[w] / Wk.scale[w]):
+                    w = i
+            print("newton", it, "hc", hc, "nd", nd, "worst", w, "y", y[w], "dx", Wk.dx[w],
+                  "inc/scale", Wk.inc[w] / Wk.scale[w], "R", Wk.R[w], "fresh", fresh)
+        if not np.isfinite(nd):
+            ist[IST.JAC_VALID] = 0
+            ist[IST.FAIL_WHERE] = 2
+            return 2
+        if it > 0:
+            crate = max(0.3 * crate, nd / nold) if nold > 0.0 else crate
+        if nd == 0.0 or nd * cfe * min(1.0, crate) <= kappa:
+            # converged. The volumes are booked from the fluxes of the converged iterate
+            # itself (one more residual): booking from the iterate before the last
+            # update put the last correction times h_b dF/dp into the volumes -- noise
+            # (h / cell time) times the correction in a stiff cell, such as a valve cell
+            # beside open faces (the README valve slam took 20 000 steps per ms).
+            # They must be volumes the area law can hold (above the floor): an outflow
+            # overestimated by the Newton error could book a squeezed cell below it.
+            ok_prev = reinit or _bookable(K, LP, A, Wk, n_p, False)
+            if io[IO.FINAL_BOOK] == 0:
+                if ok_prev:
+                    st[ST.CRATE] = crate
+                    return 0
+                nold = nd
+                continue
+            for i in range(n_p):
+                Wk.P[i] = y[i]
+            assemble_step(K, A, Wk.P, Wk.q, False, hc, hn, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
+                          Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+            cnt[CNT.NRES] += 1
+            if reinit or _bookable(K, LP, A, Wk, n_p, True):
+                st[ST.CRATE] = crate
+                return 0
+            if ok_prev:
+                # the converged iterate's own fluxes would book a cell below its floor
+                # (a dry cell beside a junction, whose imbalance it takes): book from
+                # the iterate before, as the area law could hold those
+                for i in range(n_p):
+                    Wk.P[i] = y[i] - Wk.dx[i]
+                assemble_step(K, A, Wk.P, Wk.q, False, hc, hn, Wk.Vhist, Wk.R, Wk.Jd,
+                              Wk.V, Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+                cnt[CNT.NRES] += 1
+                st[ST.CRATE] = crate
+                return 0
+        if it > 0 and nd > 2.0 * nold and nd * cfe > kappa:
+            # (an increment already below the tolerance that grows is rounding, not
+            # divergence: a node between dry channels, conductances ~1e-30)
+            ist[IST.FAIL_WHERE] = 3
+            return 3
+        nold = nd
+    ist[IST.FAIL_WHERE] = 4
+    return 4
+
+
+@jit
+def _set_scale(K, Wk, Y0, Vh0, atol, rtol, n_p, both):
+    """Error weights: cells on their stored volume, nodes on pressure; with ``both`` the
+    larger of the old and new values.
+
+    A cell's weight is ``atol dV/dp + rtol (V - V_floor)``: the volume that ``atol``
+    pascals move at its current storage derivative (that of the last iteration
+    matrix), and ``rtol`` of the volume it can actually give up. On the open law this
+    is ``atol`` pascals and ``rtol`` of the volume; on a contact or leak floor, where a
+    valve cell holds only a sliver above the floor, it stays in proportion to that
+    sliver (a weight of the open law's size would let a Newton defect book the cell
+    onto its floor)."""
+    nc = K.n_cells
+    for i in range(nc):
+        l = K.cell_law[i]
+        floor = K.law_Ul[l] * K.cell_w[i] * K.law_pir2[l]
+        v = abs(Vh0[i] - floor)
+        if both:
+            v = max(v, abs(Wk.V[i] - floor))
+        Wk.scale[i] = atol * Wk.dVJ[i] + rtol * v
+    for i in range(nc, n_p):
+        p = abs(Y0[i])
+        if both:
+            p = max(p, abs(Wk.y[i]))
+        Wk.scale[i] = atol + rtol * p
+
+
+@jit
+def _imbalance_cell(K, LP, A, j):
+    """The active cell that takes node ``j``'s residual imbalance when a step is booked
+    (the first active cell among its peeling faces), or -1."""
+    nc = K.n_cells
+    for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
+        f = K.node_face[k]
+        cell = K.face_L[f] if K.face_L[f] < nc else K.face_R[f]
+        ch = LP.cell_ch[cell]
+        loc = cell - K.ch_off[ch]
+        if A.lo[ch] <= loc < A.hi[ch]:
+            return cell
+    return -1
+
+
+@jit
+def _bookable(K, LP, A, Wk, n_p, nodes):
+    """Would the booked volumes of the last evaluated iterate -- ``V - R``, with
+    ``nodes`` plus the imbalances of the nodes beside it (see :func:`_book`) -- lie
+    above every active cell's floor (the leak area, or zero)?"""
+    nc = K.n_cells
+    for j in range(n_p - nc if nodes else 0):
+        if A.node_on[j] == 0 or Wk.R[nc + j] == 0.0:
+            continue
+        c = _imbalance_cell(K, LP, A, j)
+        if c >= 0:
+            l = K.cell_law[c]
+            if not Wk.V[c] - Wk.R[c] - Wk.R[nc + j] > K.law_Ul[l] * K.cell_w[c] * K.law_pir2[l]:
+                return False
+    n_ch = K.ch_off.size - 1
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        for i in range(o + A.lo[ch], o + A.hi[ch]):
+            l = K.cell_law[i]
+            floor = K.law_Ul[l] * K.cell_w[i] * K.law_pir2[l]
+            if not Wk.V[i] - Wk.R[i] > floor:
+                return False
+    return True
+
+
+@jit
+def _solve_step(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, n_p, cfe):
+    """One step attempt's Newton solve from the predictor: with the kept iteration
+    matrix when it is still good (same active set, ``h_b`` within ``DGMAX``, fewer than
+    ``MSBP`` steps old), then once more with a fresh one if that fails."""
+    fresh = io[IO.REUSE] == 0 or ist[IST.JAC_VALID] == 0 or \
+        ist[IST.JAC_VER] != ist[IST.ACT_VER]
+    if not fresh:
+        r = hb / st[ST.JAC_HB]
+        if abs(r - 1.0) > fo[FO.DGMAX] or cnt[CNT.STEPS] - ist[IST.JAC_STEP] >= io[IO.MSBP]:
+            fresh = True
+    while True:
+        for i in range(n_p):
+            Wk.y[i] = Wk.ypred[i]
+        _zero_inactive(K, A, Wk.y)
+        code = _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, hb, n_p, fresh, False,
+                       cfe)
+        if code == 0 or fresh:
+            return code
+        fresh = True
+
+
+@jit
+def _book(K, LP, A, Wk, st, n_p):
+    """Booked volumes of the accepted step, into ``Wk.V``: ``Vhist + h_b F`` of the last
+    evaluated iterate for every active cell (``V - R``), the dry volume for the others,
+    and each junction's residual imbalance moved into the cell of one of its active
+    peeling faces -- or out through the prescribed-pressure boundary its manifolds
+    reach (``Wk.bnew``). A flow inlet is booked as delivering its prescribed rate, its
+    imbalance like a junction's. An imbalance with nowhere to go is added to
+    ``ST.UNBOOKED`` (it only arises at a node cut off from every active cell, where it
+    is zero)."""
+    nc = K.n_cells
+    n_ch = K.ch_off.size - 1
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        for i in range(o + A.lo[ch], o + A.hi[ch]):
+            Wk.V[i] = Wk.V[i] - Wk.R[i]
+    for j in range(n_p - nc):
+        if A.node_on[j] == 0:
+            continue
+        d = -Wk.R[nc + j]
+        if d == 0.0:
+            continue
+        best = _imbalance_cell(K, LP, A, j)
+        done = best >= 0
+        if done:
+            Wk.V[best] += d
+        if not done:
+            b = K.node_bk_dir[j]
+            if b >= 0:
+                Wk.bnew[b] -= d
+            else:
+                st[ST.UNBOOKED] += abs(d)
+    _project_cells(K, A, Wk, n_p)
+
+
+#: a cell whose faces pass this many times more than it stores within a step is stiff
+#: (see _project_cells)
+STIFF = 100.0
+
+
+@jit
+def _pressure_of_volume(K, i, v, pc):
+    """Exact inverse of cell ``i``'s area law: the pressure at which it holds volume
+    ``v`` under control pressure ``pc``; NaN at or below its floor."""
+    l = K.cell_law[i]
+    ut = v / (K.cell_w[i] * K.law_pir2[l])
+    Uc = K.law_Uc[l]
+    Ul = K.law_Ul[l]
+    if ut >= Uc:
+        X = ut
+    elif Ul > 0.0:
+        D = Uc - Ul
+        if not ut - Ul > 1e-12 * D:
+            return np.nan
+        X = Ul + 2.0 * D - D * D / (ut - Ul)
+    else:
+        if not ut > 1e-12 * Uc:
+            return np.nan
+        X = 2.0 * Uc - Uc * Uc / ut
+    return (X - K.law_U0[l] + K.cell_beta[i] * pc) / K.law_alpha[l]
+
+
+@jit
+def _project_cells(K, A, Wk, n_p):
+    """Cell pressures of the accepted state from its booked volumes: the exact inverse
+    of the area law at the accepted control pressures. Pressures and volumes of cells
+    then agree exactly, so no Newton defect is carried into the next step -- where a
+    cell squeezed to the contact floor (``dV/dp`` ~ 1e-7 of the open value) would need
+    a huge pressure change to absorb it. A volume at or below the floor (possible only
+    through a Newton defect) keeps the Newton pressure."""
+    n_ch = K.ch_off.size - 1
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        for i in range(o + A.lo[ch], o + A.hi[ch]):
+            if K.law_Ul[K.cell_law[i]] == 0.0 and \
+                    STIFF * Wk.dVJ[i] < Wk.Jd[K.cell_pos[i, 0]] - Wk.dVJ[i]:
+                # a stiff cell off any leak floor (its faces pass STIFF times more
+                # than it stores within the step): the projection would turn the booking's Newton
+                # defect into a pressure error (step / cell time) times larger; it
+                # keeps the Newton pressure and carries the defect into the next step
+                continue
+            c = K.cell_ctrl[i]
+            pc = 0.0
+            if c >= 0:
+                pc = Wk.y[c] if c < n_p else Wk.P[c]
+            p = _pressure_of_volume(K, i, Wk.V[i], pc)
+            if p == p:
+                Wk.y[i] = p
+
+
+@jit
+def _emit_outputs(K, Pext, Hi, O, st, ist, cnt, lw):
+    """Interpolate the requested output times up to the current time from the BDF
+    polynomial of the last step (pressures, booked volumes and boundary volumes with the
+    same weights). Returns True when the buffer filled up first. Cell pressures are then
+    taken from the interpolated volumes through the area law (a cell squeezed onto a
+    valve's leak floor swings its pressure by orders of magnitude for a sliver of
+    volume, so a polynomial through its pressures can land anywhere); ``Pext`` gives
+    prescribed control pressures."""
+    t = st[ST.T]
+    Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    while ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
+        r = ist[IST.OUT_N]
+        if r >= O.T.size:
+            return True
+        tau = O.times[ist[IST.OUT_NEXT]]
+        m = min(ist[IST.ORDER], ist[IST.NHIST] - 1)
+        if m < 0:
+            m = 0
+        exact = -1
+        for j in range(m + 1):
+            if Tn[j] == tau:
+                exact = j
+        for j in range(m + 1):
+            if exact >= 0:
+                lw[j] = 1.0 if j == exact else 0.0
+                continue
+            w = 1.0
+            for i in range(m + 1):
+                if i != j:
+                    w *= (tau - Tn[i]) / (Tn[j] - Tn[i])
+            lw[j] = w
+        if exact < 0:
+            cnt[CNT.NINTERP] += 1
+        O.T[r] = tau
+        for i in range(Y.shape[1]):
+            acc = 0.0
+            for j in range(m + 1):
+                acc += lw[j] * Y[j, i]
+            O.Y[r, i] = acc
+        for i in range(Vh.shape[1]):
+            acc = 0.0
+            for j in range(m + 1):
+                acc += lw[j] * Vh[j, i]
+            O.V[r, i] = acc
+        for b in range(Bh.shape[1]):
+            acc = 0.0
+            for j in range(m + 1):
+                acc += lw[j] * Bh[j, b]
+            O.B[r, b] = acc
+        n_p = Y.shape[1]
+        if exact < 0:
+            for i in range(K.n_cells):
+                if O.V[r, i] == K.cell_Vdry[i]:
+                    continue
+                c = K.cell_ctrl[i]
+                pc = 0.0
+                if c >= 0:
+                    pc = O.Y[r, c] if c < n_p else Pext[c]
+                p = _pressure_of_volume(K, i, O.V[r, i], pc)
+                if p == p:
+                    O.Y[r, i] = p
+        ist[IST.OUT_N] = r + 1
+        ist[IST.OUT_NEXT] += 1
+    return False
+
+
+@jit
+def _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p):
+    """Consistent state right after a jump of the boundary values at ``ST.T`` (and at
+    the start): cell volumes kept, cell pressures from the area law under the new
+    control pressures, node pressures balanced (Newton with ``h_b = 0`` on the cells,
+    ``1`` on the nodes). The history restarts (order 1, a short step). Returns 0, or
+    the Newton failure code (the state is then left as it was)."""
+    nc = K.n_cells
+    t = st[ST.T]
+    _fill_bc(S, Wk, n_p, t, False)
+    for i in range(n_p):
+        Wk.P[i] = Hi.Y[0, i]
+    _set_active(K, A, Wk.P, io, ist)
+    for i in range(n_p):
+        Wk.y[i] = Hi.Y[0, i]
+    _zero_inactive(K, A, Wk.y)
+    for i in range(nc):
+        Wk.Vhist[i] = Hi.Vh[0, i]
+    _set_scale(K, Wk, Wk.y, Hi.Vh[0], st[ST.ATOL_EFF], fo[FO.RTOL], n_p, False)
+    for _ in range(MAX_BREACH):
+        code = _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, 0.0, 1.0, n_p, True, True, 1.0)
+        # a node that now has a pressure opens its channels' end cells: balance again
+        if code != 0 or io[IO.ACTIVE] == 0 or \
+                not _breach(K, A, Wk.y, Wk.P, fo[FO.P_WET], io[IO.BUFFER], ist):
+            break
+    ist[IST.JAC_VALID] = 0                 # those factors are not of a step matrix
+    ist[IST.NHIST] = 1
+    ist[IST.KORD] = 1
+    ist[IST.NSAME] = 0
+    if code != 0:
+        cnt[CNT.REINIT_FAIL] += 1
+        return code
+    cnt[CNT.NREINIT] += 1
+    for i in range(n_p):
+        Hi.Y[0, i] = Wk.y[i]
+    return 0
+
+
+@jit
+def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     """Advance until ``t_stop`` (landing on it exactly). Returns a status code."""
+    # the tables as records: one reference per helper call instead of one per array
+    K = as_struct(K)
+    LP = as_struct(LP)
+    LW = as_struct(LW)
+    S = as_struct(S)
+    Wk = as_struct(Wk)
+    Hi = as_struct(Hi)
+    Mo = as_struct(Mo)
+    A = as_struct(A)
+    O = as_struct(O)
     n_p = K.n_p
     nc = K.n_cells
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
     xs = np.zeros(N_HIST + 1)
     cv = np.zeros(N_HIST + 1)
     lw = np.zeros(N_HIST + 1)
-    dd = np.zeros(N_HIST + 1)
     bps = S.bps
-    ist[CALL_STEPS] = 0
+    ev_room = Mo.ev_t.size - (io[IO.N_CH_MON] + Mo.v_cell.size)
+    ist[IST.CALL_STEPS] = 0
     while True:
-        t = st[T]
+        # -- outputs passed by the last step, then the re-initialisation after a jump ----
+        if _emit_outputs(K, Wk.P, Hi, O, st, ist, cnt, lw):
+            return OUT_FULL
+        if ist[IST.NEED_REINIT] == 1:      # a jump: consistent state, then restart
+            if _needs_bc(S, st, ist, st[ST.T], RIGHT):
+                return NEED_BC
+            _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p)
+            ist[IST.NEED_REINIT] = 0
+            st[ST.H] = min(st[ST.H], fo[FO.H_RESTART])
+        elif ist[IST.NEED_REINIT] == 2:    # a kink: restart the history only
+            ist[IST.NHIST] = 1
+            ist[IST.NEED_REINIT] = 0
+        t = st[ST.T]
         if t >= t_stop:
             return DONE
-        if ist[CALL_STEPS] >= io[MAX_STEPS]:
+        if ist[IST.CALL_STEPS] >= io[IO.MAX_STEPS]:
             return BUDGET
+        if ist[IST.NEV] > ev_room:
+            return EVENTS_FULL
         # -- step size and landing target --------------------------------------------------
         target = t_stop
         jb = -1
@@ -764,38 +1295,32 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
         # would put two history nodes almost on top of each other and make the next
         # step's BDF coefficients huge; move the time (not the state) instead, an
         # O(1e-6) fraction of the last step
-        if jb < 0 and ist[NHIST] >= 2 and target - t <= 1e-6 * (t - Tn[1]):
-            st[T] = target
+        if jb < 0 and ist[IST.NHIST] >= 2 and target - t <= 1e-6 * (t - Tn[1]):
+            st[ST.T] = target
             Tn[0] = target
-            return DONE
-        h = min(st[H], fo[DT_MAX])
-        if h < fo[DT_MIN] or h <= 16.0 * 2.2e-16 * abs(t) or not h > 0.0:
+            continue
+        h = min(st[ST.H], fo[FO.DT_MAX])
+        if h < fo[FO.DT_MIN] or h <= 16.0 * 2.2e-16 * abs(t) or not h > 0.0:
             return FAIL_STEP
-        ist[CALL_STEPS] += 1
         if t + 1.05 * h >= target:
-            st[H_KEEP] = h
+            st[ST.H_KEEP] = h
             h = target - t
             t_new = target
             landing = True
         else:
             t_new = t + h
             landing = False
-            st[H_KEEP] = 0.0
+            st[ST.H_KEEP] = 0.0
         # -- boundary values at the end of the step (limit from the left) ------------------
-        if S.is_fun.size > 0:
-            needs = False
-            for b in range(S.is_fun.size):
-                if S.is_fun[b]:
-                    needs = True
-            if needs and st[FUN_T] != t_new:
-                st[T_REQ] = t_new
-                return NEED_BC
+        if _needs_bc(S, st, ist, t_new, LEFT):
+            return NEED_BC
+        ist[IST.CALL_STEPS] += 1
         _fill_bc(S, Wk, n_p, t_new, True)
         # -- scheme coefficients: BDF of order k on the actual past times -------------------
         # alpha_j = l_j'(t_new) for the Lagrange basis on (t_new, Tn[0..k-1]); the
         # residual V - Vhist - hb F = 0 is sum_j alpha_j V_j = F divided by alpha_0
-        nh = ist[NHIST]
-        k = min(ist[KORD], nh - 1) if nh >= 2 else 1
+        nh = ist[IST.NHIST]
+        k = min(ist[IST.KORD], nh - 1) if nh >= 2 else 1
         if k < 1:
             k = 1
         xs[0] = t_new
@@ -835,96 +1360,133 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
                 for m in range(k + 1):
                     acc += lw[m] * Y[m, i]
                 Wk.ypred[i] = acc
+            # weight of the Newton error in the local error estimate below
+            cfe = 1.0 / (a0 * (t_new - Tn[k]))
         else:
             for i in range(n_p):
                 Wk.P[i] = Y[0, i]
-            _ydot(K, LP, LW, Wk, ist, n_p)
+            _ydot(K, LP, LW, Wk, cnt, n_p)
             for i in range(n_p):
                 Wk.ypred[i] = Y[0, i]
-        atol = st[ATOL_EFF]
-        rtol = fo[RTOL]
+            cfe = 0.5
+        atol = st[ST.ATOL_EFF]
+        rtol = fo[FO.RTOL]
+        _set_scale(K, Wk, Y[0], Vh[0], atol, rtol, n_p, False)
         for i in range(n_p):
-            Wk.scale[i] = atol + rtol * abs(Y[0, i])
             Wk.P[i] = Y[0, i]
-        ist[ACTIVE_CELLS] = _set_active(K, A, Wk.P, io)
+        ist[IST.ACTIVE_CELLS] = _set_active(K, A, Wk.P, io, ist)
         # -- Newton (redone on a wider active set if the step reached its edge) ------------
-        for _attempt in range(64):
-            for i in range(n_p):
-                Wk.y[i] = Wk.ypred[i]
-            _zero_inactive(K, A, Wk.y)
-            fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, io[REUSE] != 0)
-            if fail != 0 and io[REUSE] != 0:
-                # simplified Newton failed: redo the step once with full Newton
-                ist[JAC_VALID] = 0
-                for i in range(n_p):
-                    Wk.y[i] = Wk.ypred[i]
-                _zero_inactive(K, A, Wk.y)
-                fail = _newton(K, LP, LW, A, Wk, fo, io, st, ist, hb, n_p, False)
-            if fail != 0 or io[ACTIVE] == 0:
+        fail = 0
+        for attempt in range(MAX_BREACH + 2):
+            fail = _solve_step(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, n_p, cfe)
+            if fail != 0 or io[IO.ACTIVE] == 0:
                 break
-            if not _breach(K, A, Wk.y, Wk.P, fo[P_WET], io[BUFFER]):
+            if not _breach(K, A, Wk.y, Wk.P, fo[FO.P_WET], io[IO.BUFFER], ist):
                 break
-            ist[NBREACH] += 1
-            ist[JAC_VALID] = 0
+            cnt[CNT.NBREACH] += 1
+            if attempt >= MAX_BREACH - 1:
+                # the front keeps reaching the edge: redo the step on the full set
+                cnt[CNT.FULL_SET] += 1
+                for c in range(A.lo.size):
+                    A.lo[c] = 0
+                    A.hi[c] = K.ch_off[c + 1] - K.ch_off[c]
+                for j in range(A.node_on.size):
+                    A.node_on[j] = 1
+                ist[IST.ACT_VER] += 1
+                _build_faces(K, A)
         if fail != 0:
-            ist[NFAIL] += 1
-            ist[REJECTED] += 1
-            ist[JAC_VALID] = 0
-            st[H] = 0.25 * h
+            cnt[CNT.NFAIL] += 1
+            cnt[CNT.REJECTED] += 1
+            ist[IST.JAC_VALID] = 0
+            st[ST.H] = 0.25 * h
             continue
-        # -- local error -------------------------------------------------------------------------
-        for i in range(n_p):
-            Wk.scale[i] = atol + rtol * max(abs(Y[0, i]), abs(Wk.y[i]))
+        # -- the step's books (volumes, boundary volumes; cell pressures from them) -----
+        for b in range(Bh.shape[1]):
+            b1 = Bh[0, b]
+            acc = b1
+            for j in range(2, k + 1):
+                acc += cv[j] * (Bh[j - 1, b] - b1)
+            # a flow inlet delivers exactly its prescribed rate; what its node's Newton
+            # residual leaves unbalanced is booked into the network by _book
+            Wk.bnew[b] = acc + hb * (Wk.bflux[b] if b < S.n_dir else Wk.q[b - S.n_dir])
+        _book(K, LP, A, Wk, st, n_p)
+        # -- local error: cells on their volumes, nodes on pressure ---------------------
+        _set_scale(K, Wk, Y[0], Vh[0], atol, rtol, n_p, True)
         if nh >= 2:
             # local error of BDF-k: (y - y_pred) / (alpha_0 (t_new - Tn[k]))
-            cf = 1.0 / (a0 * (t_new - Tn[k]))
-            for i in range(n_p):
-                Wk.err[i] = cf * (Wk.y[i] - Wk.ypred[i])
-        else:
             for i in range(nc):
-                Wk.err[i] = 0.5 * (Wk.y[i] - Y[0, i] - h * Wk.ydot[i])
+                acc = 0.0
+                for m in range(k + 1):
+                    acc += lw[m] * Vh[m, i]
+                Wk.err[i] = cfe * (Wk.V[i] - acc)
+            for i in range(nc, n_p):
+                Wk.err[i] = cfe * (Wk.y[i] - Wk.ypred[i])
+        else:
+            # after a restart: against V' = F at the start of the step
+            for i in range(nc):
+                Wk.err[i] = 0.5 * (Wk.V[i] - Vh[0, i] - h * Wk.F[i])
             for i in range(nc, n_p):
                 Wk.err[i] = 0.0
+        # a cell on a valve's leak floor whose storage is below what its faces pass
+        # within the step is algebraic in effect: its sliver of
+        # volume follows its neighbours' pressures at once. Like IDA's suppressalg, it
+        # is left out of the error test (Newton still converges it; mass is booked).
+        for i in range(nc):
+            l = K.cell_law[i]
+            if K.law_Ul[l] > 0.0:
+                dv = Wk.dVJ[i]
+                if dv < Wk.Jd[K.cell_pos[i, 0]] - dv and \
+                        Wk.V[i] < K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
+                    Wk.err[i] = 0.0
         q = k
         en = _wrms(Wk.err, Wk.scale, n_p)
-        st[LAST_ERR] = en
+        st[ST.LAST_ERR] = en
+        if io[IO.DEBUG] == 1:
+            w = 0
+            for i in range(n_p):
+                if abs(Wk.err[i] / Wk.scale[i]) > abs(Wk.err[w] / Wk.scale[w]):
+                    w = i
+            print("error", en, "h", h, "k", k, "worst", w, "err/scale", Wk.err[w] / Wk.scale[w],
+                  "y", Wk.y[w], "Y0", Y[0, w], "V", Wk.V[w] if w < nc else 0.0,
+                  "scale", Wk.scale[w])
         if not np.isfinite(en):
             return FAIL_NONFINITE
-        if fo[FIXED] > 0.0:
+        if fo[FO.FIXED] > 0.0:
             en = 0.0
         if en > 1.0:
-            ist[REJECTED] += 1
-            ist[NREJ_ROW] += 1
-            fac = max(fo[FAC_MIN], fo[SAFETY] * en ** (-1.0 / (q + 1)))
-            st[H] = h * fac
-            if ist[NREJ_ROW] >= 2 and ist[KORD] > 1 and io[METHOD] > 2:
+            cnt[CNT.REJECTED] += 1
+            ist[IST.NREJ_ROW] += 1
+            fac = max(fo[FO.FAC_MIN], fo[FO.SAFETY] * en ** (-1.0 / (q + 1)))
+            st[ST.H] = h * fac
+            if ist[IST.NREJ_ROW] >= 2 and ist[IST.KORD] > 1 and io[IO.METHOD] > 2:
                 # repeated error-test failures: fall back one order (as DASSL, CVODE do)
-                ist[KORD] -= 1
-                ist[NSAME] = 0
+                ist[IST.KORD] -= 1
+                ist[IST.NSAME] = 0
             continue
-        ist[NREJ_ROW] = 0
+        ist[IST.NREJ_ROW] = 0
         # -- order for the next step (variable-order BDF only) ---------------------------------
         kn = k
-        fac = fo[FAC_MAX] if en == 0.0 else min(fo[FAC_MAX], fo[SAFETY] * en ** (-1.0 / (q + 1)))
-        if io[METHOD] > 2 and nh >= 2 and fo[FIXED] == 0.0:
-            ist[NSAME] += 1
-            if ist[NSAME] > k:
-                em, ep = _order_errors(Wk, Y, Tn, xs, dd, t_new, k, nh, io[METHOD], n_p)
-                fm = 0.0 if em < 0.0 else (fo[FAC_MAX] if em == 0.0 else
-                                           fo[SAFETY] * em ** (-1.0 / k))
-                fp = 0.0 if ep < 0.0 else (fo[FAC_MAX] if ep == 0.0 else
-                                           fo[SAFETY] * ep ** (-1.0 / (k + 2)))
+        fac = fo[FO.FAC_MAX] if en == 0.0 else \
+            min(fo[FO.FAC_MAX], fo[FO.SAFETY] * en ** (-1.0 / (q + 1)))
+        if io[IO.METHOD] > 2 and nh >= 2 and fo[FO.FIXED] == 0.0:
+            ist[IST.NSAME] += 1
+            if ist[IST.NSAME] > k:
+                em, ep = _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, io[IO.METHOD], n_p, nc)
+                fm = 0.0 if em < 0.0 else (fo[FO.FAC_MAX] if em == 0.0 else
+                                           fo[FO.SAFETY] * em ** (-1.0 / k))
+                fp = 0.0 if ep < 0.0 else (fo[FO.FAC_MAX] if ep == 0.0 else
+                                           fo[FO.SAFETY] * ep ** (-1.0 / (k + 2)))
                 if fm > fac and fm >= fp:
                     kn = k - 1
-                    fac = min(fo[FAC_MAX], fm)
+                    fac = min(fo[FO.FAC_MAX], fm)
                 elif fp > fac:
                     kn = k + 1
-                    fac = min(fo[FAC_MAX], fp)
-                if kn != k:
-                    ist[NSAME] = 0
+                    fac = min(fo[FO.FAC_MAX], fp)
+                # the next decision after another k + 1 steps (as CVODE's qwait)
+                ist[IST.NSAME] = 0
         # fixed methods (and fixed steps) use their highest order once history allows
-        ist[KORD] = kn if (io[METHOD] > 2 and fo[FIXED] == 0.0) else io[METHOD]
-        # -- accept ----------------------------------------------------------------------------
+        ist[IST.KORD] = kn if (io[IO.METHOD] > 2 and fo[FO.FIXED] == 0.0) else io[IO.METHOD]
+        # -- accept: shift the history -----------------------------------------------------
         nrow = Y.shape[0]
         for r in range(nrow - 1, 0, -1):
             Tn[r] = Tn[r - 1]
@@ -933,12 +1495,6 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
         Tn[0] = t_new
         for i in range(n_p):
             Y[0, i] = Wk.y[i]
-        for b in range(Bh.shape[1]):
-            b1 = Bh[0, b]
-            acc = b1
-            for j in range(2, k + 1):
-                acc += cv[j] * (Bh[j - 1, b] - b1)
-            Wk.bnew[b] = acc + hb * Wk.bflux[b]
         for r in range(Vh.shape[0] - 1, 0, -1):
             for i in range(nc):
                 Vh[r, i] = Vh[r - 1, i]
@@ -948,33 +1504,32 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, fo, io, st, ist, t_stop):
             Vh[0, i] = Wk.V[i]
         for b in range(Bh.shape[1]):
             Bh[0, b] = Wk.bnew[b]
-        pm = st[PMAX]
+        pm = st[ST.PMAX]
         for i in range(n_p):
             if abs(Wk.y[i]) > pm:
                 pm = abs(Wk.y[i])
-        st[PMAX] = pm
-        st[T] = t_new
-        ist[STEPS] += 1
-        ist[ORDER] = q
-        ist[NORD + q - 1] += 1
+        st[ST.PMAX] = pm
+        if io[IO.ATOL_AUTO] != 0:
+            # the default atol follows the pressure scale of the run so far
+            st[ST.ATOL_EFF] = max(st[ST.ATOL_EFF], fo[FO.RTOL] * pm)
+        st[ST.T] = t_new
+        cnt[CNT.STEPS] += 1
+        ist[IST.ORDER] = q
+        cnt[CNT.ORD1 + q - 1] += 1
+        ist[IST.NHIST] = min(nh + 1, nrow)
         hn = h * fac
-        if landing and st[H_KEEP] > hn:
-            hn = st[H_KEEP]
+        if landing and st[ST.H_KEEP] > hn:
+            hn = st[ST.H_KEEP]
         if jb >= 0 and t_new == bps[jb]:
-            ist[NHIST] = 1
-            if io[METHOD] > 2:
-                ist[KORD] = 1
-                ist[NSAME] = 0
-            if S.bp_jump[jb]:
-                hn = min(hn, fo[H_RESTART])
-        else:
-            ist[NHIST] = min(nh + 1, nrow)
-        if fo[FIXED] > 0.0:
-            hn = fo[FIXED]
-        st[H] = hn
-        if io[N_CH_MON] > 0 or Mo.v_cell.size > 0:
+            # a breakpoint: the solution's derivative (or the state) jumps; restart once
+            # the outputs inside this step are out
+            ist[IST.KORD] = 1
+            ist[IST.NSAME] = 0
+            ist[IST.NEED_REINIT] = 1 if S.bp_jump[jb] else 2
+        if fo[FO.FIXED] > 0.0:
+            hn = fo[FO.FIXED]
+        st[ST.H] = hn
+        if io[IO.N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
                 Wk.P[i] = Y[0, i]
             _monitor(Mo, Wk.P, fo, io, Tn[1], t_new, ist)
-            if ist[NEV] >= Mo.ev_t.size:
-                return EVENTS_FULL

@@ -1,30 +1,37 @@
 """``simulate``: the front door of transient runs, and the :class:`Stepper` it drives.
 
 ``simulate(net, t_end, ...)`` discretises the network, builds the initial state, runs
-the compiled loop (:func:`peelnet.stepper.advance`) save time by save time, and
-collects a :class:`~peelnet.results.Result`. The :class:`Stepper` can also be driven by
-hand (``init`` then ``advance_to``). Options, work arrays and loop state live apart:
-``fo``/``io`` (options), :class:`~peelnet.stepper.Work` (buffers) and
-``st``/``ist``/history (state).
+the compiled loop (:func:`peelnet.stepper.advance`) and collects a
+:class:`~peelnet.results.Result` from the interpolated outputs. The :class:`Stepper`
+can also be driven by hand (``init`` then ``advance_to``). Options, work arrays and
+loop state live apart: ``fo``/``io`` (options), :class:`~peelnet.stepper.Work`
+(buffers), ``st``/``ist``/history (state) and ``cnt`` (statistics).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields as _dc_fields
 
 import numpy as np
 
 from . import stepper as S
-from .discretise import System, breakpoints, discretise, schedule_tables
-from .errors import NetworkError, SolverError
+from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
+from .errors import SolverError
 from .kernels import assemble, cell_areas, face_fluxes
-from .linalg import make_plan_for, make_work as make_lin_work
+from .linalg import full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
-from .schedules import Function
+from .schedules import JUMP_FRACTION, Function
 
 __all__ = ["simulate", "Stepper", "Options"]
+
+FO, IO, ST, IST, CNT = S.FO, S.IO, S.ST, S.IST, S.CNT
+
+
+#: points at which a step of a callable boundary value is sampled for jumps
+JUMP_SAMPLES = 16
 
 
 @dataclass(frozen=True)
@@ -36,27 +43,34 @@ class Options:
     method : {"bdf", "bdf2", "euler"}
         Time integrator. ``"bdf"`` (default): variable-step, variable-order BDF (orders
         1-5 chosen each step from the local error estimates of the neighbouring orders,
-        as in DASSL and CVODE) on the actual past times; the least work for a given error
-        on every benchmark here. ``"bdf2"``: order 2, L-stable. ``"euler"``: implicit
-        Euler, L-stable and the only one that keeps the discrete maximum principle.
-        BDF3-5 are A(alpha)-stable (86, 73, 51 degrees), enough for the real spectrum of
-        the peeling diffusion operator.
+        as in DASSL and CVODE) on the actual past times. ``"bdf2"``: order 2, L-stable.
+        ``"euler"``: implicit Euler, L-stable and the only one that keeps the discrete
+        maximum principle. BDF3-5 are A(alpha)-stable (86, 73, 51 degrees), enough for
+        the real spectrum of the peeling diffusion operator.
     rtol, atol : float
-        Local error tolerances; ``atol`` in Pa (default ``rtol * pressure scale``).
+        Local error tolerances; ``atol`` in Pa (default ``rtol`` times the pressure
+        scale, which follows the largest pressure of the run so far). The error of a
+        cell is measured on its stored volume (the conserved quantity; ``atol`` as the
+        volume of ``atol`` pascals in the open area law), that of a node on its
+        pressure. A cell squeezed to its contact floor, whose pressure the volume
+        hardly fixes, then does not hold the step back.
     dt_max, dt_min, first_step : float
         Step bounds (s); ``first_step`` also caps the step after a boundary jump.
-    jacobian : {"fresh", "reuse"}
-        Full Newton (new Jacobian every iteration), or simplified Newton that keeps the
-        Jacobian and its factors across iterations and steps until convergence slows.
+    jacobian : {"reuse", "fresh"}
+        ``"reuse"`` (default): modified Newton -- the iteration matrix and its factors
+        are kept across iterations and steps until ``h_b`` changes by more than
+        ``dgmax``, ``msbp`` steps have passed, the active set changes or the iteration
+        fails with it (as CVODE and IDA do). ``"fresh"``: a new matrix at every step.
     newton_tol : float
-        Newton stops when the estimated remaining error is below this fraction of the
-        local error tolerance.
-    mass_tol : float
-        ...and the step's global mass defect is below this fraction of the stored volume.
+        Newton stops when the remaining error it would leave in the local error
+        estimate is below this fraction of the tolerance (CVODE's 0.1 by default).
+        Mass balance does not depend on it (volumes are booked from fluxes).
     max_newton : int
-        Newton iterations per step attempt (12: the first step from dry into arrays of
-        3000 or more channels needs 9-12, with the far channels' first cells converging
-        slowly; 8 made those runs fail at t = 0).
+        Newton iterations per attempt with a fresh matrix (12: the first step from dry
+        into arrays of 3000 or more channels needs 9-12); a kept matrix gets 4.
+    dgmax, msbp : float, int
+        Refresh the kept matrix when ``h_b`` changed by more than ``dgmax`` (relative)
+        or after ``msbp`` steps.
     wet_fraction : float
         A cell is wet above ``wet_fraction * pressure scale`` (fronts and events).
     flush : float
@@ -66,15 +80,17 @@ class Options:
         Steps between returns to Python (progress bar, budgets, Ctrl-C).
     fixed_step : float, optional
         Take steps of this size with no error control (convergence studies); steps
-        still land on breakpoints and save times.
+        still land on breakpoints.
     active_set : bool
         Leave dry cells ahead of a front (zero pressure, no pre-wet, dry neighbours) out
         of the Newton system until the front comes within ``buffer_cells`` of them. A
         step whose solution reaches the edge of the set (above ``wet_fraction`` of the
-        pressure scale) is redone on a wider set, so results equal those of the full
-        system to solver tolerance (``tests/test_active_set.py``).
+        pressure scale) is redone on a wider set (after four tries on the full set).
     buffer_cells : int
         Dry cells kept active beyond the last wet cell.
+    jump_fraction : float
+        A callable boundary value that changes by more than this fraction of its scale
+        across a step is searched for a jump (bisection on the callable).
     """
 
     method: str = "bdf"
@@ -83,23 +99,25 @@ class Options:
     dt_max: float = math.inf
     dt_min: float = 0.0
     first_step: float | None = None
-    jacobian: str = "fresh"
-    newton_tol: float = 0.01
-    mass_tol: float = 1e-12
+    jacobian: str = "reuse"
+    newton_tol: float = 0.1
     max_newton: int = 12
+    dgmax: float = 0.3
+    msbp: int = 20
     wet_fraction: float = 1e-6
     flush: float = 1e-30
     steps_per_call: int = 2000
     fixed_step: float | None = None
     active_set: bool = True
     buffer_cells: int = 2
+    jump_fraction: float = JUMP_FRACTION
 
     def check(self):
         if self.method not in S.METHODS:
             raise ValueError(f"method must be one of {sorted(S.METHODS)}, got {self.method!r}")
         if self.jacobian not in ("fresh", "reuse"):
             raise ValueError(f"jacobian must be 'fresh' or 'reuse', got {self.jacobian!r}")
-        for name in ("rtol", "newton_tol", "mass_tol", "wet_fraction"):
+        for name in ("rtol", "newton_tol", "wet_fraction", "dgmax", "jump_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
@@ -107,8 +125,10 @@ class Options:
             raise ValueError(f"atol must be a positive finite number of Pa, got {self.atol!r}")
         if not self.dt_max > 0:
             raise ValueError(f"dt_max must be > 0, got {self.dt_max!r}")
-        if not (isinstance(self.buffer_cells, int) and self.buffer_cells >= 1):
-            raise ValueError(f"buffer_cells must be an integer >= 1, got {self.buffer_cells!r}")
+        for name in ("buffer_cells", "msbp", "max_newton", "steps_per_call"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         if self.first_step is not None and not self.first_step > 0:
             raise ValueError(f"first_step must be > 0, got {self.first_step!r}")
         if self.fixed_step is not None and not (math.isfinite(self.fixed_step)
@@ -131,6 +151,16 @@ def _valve_monitor(system):
                 v_state=np.zeros(len(vals), np.int64), v_prev=np.zeros(len(vals)))
 
 
+def empty_active(system) -> "object":
+    """An active set with nothing in it (the stepper grows it from the state)."""
+    act = full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    act.lo[:] = 0
+    act.hi[:] = 0
+    act.node_on[:] = 0
+    act.nf[0] = 0
+    return act
+
+
 class Stepper:
     """Drives :func:`peelnet.stepper.advance` on one :class:`System`.
 
@@ -139,32 +169,42 @@ class Stepper:
     system : System
     options : Options
     p_scale : float
-        Pressure scale (Pa) for default tolerances, wet threshold and flushing.
+        Pressure scale (Pa) for default tolerances, wet threshold, flushing and the jump
+        threshold of callables.
     t_end : float
         Planned end time (s): sets the first step when none is given.
+    out_times : array, optional
+        Times (> t0, sorted) at which interpolated states are delivered to the
+        ``on_output`` callback of :meth:`advance_to`.
     """
 
-    def __init__(self, system: System, options: Options, p_scale: float, t_end: float):
+    def __init__(self, system: System, options: Options, p_scale: float, t_end: float,
+                 out_times=()):
         self.system = system
         self.options = options.check()
-        self.p_scale = p_scale
+        self.t_end = t_end
         sysm = system
-        self.plan = make_plan_for(sysm)
+        if "plan" not in sysm.memo:
+            sysm.memo["plan"] = make_plan_for(sysm)
+        self.plan = sysm.memo["plan"]
         self.lin = make_lin_work(self.plan)
         offs, times, left, right, is_fun = schedule_tables(sysm)
         self._funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
                       if isinstance(sysm.schedules[nm], Function)]
+        self._found: dict = {b: set() for b, _ in self._funs}   # located jumps
         self.work = S.make_work(sysm, sysm.n_bnd)
-        bps = breakpoints(sysm, -math.inf, math.inf)
-        jump = np.array([any(self._jumps(s, b) for s in sysm.schedules.values())
-                         for b in bps], dtype=np.bool_)
-        self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
-                             n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
+        # storage derivatives until the first iteration matrix: those of the open law
+        K = sysm.kern
+        self.work.dVJ[:] = K.law_alpha[K.cell_law] * K.cell_w * K.law_pir2[K.cell_law]
+        self._sched_parts = (offs, times, left, right, is_fun)
+        self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
         self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
                            Vh=np.zeros((S.N_HIST - 1, nc)), Bh=np.zeros((S.N_HIST - 1, nb)))
+        self.out = S.make_out(np.asarray(out_times, float), n_p, nc, nb)
         n_ch = len(sysm.channels)
         co = sysm.cell_offset
+        n_ev = max(16, 4 * n_ch + 8 * len(sysm.network.valves))
         self.mon = S.Mon(
             ch_off=co.copy(), z_end=np.array([sysm.network.edge(c)["length"]
                                               for c in sysm.channels], dtype=float),
@@ -172,62 +212,179 @@ class Stepper:
             w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
             cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
             f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
-            done_e=np.zeros(n_ch, np.int64),
-            ev_t=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves))),
-            ev_kind=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves)), np.int64),
-            ev_elem=np.zeros(max(16, 4 * n_ch + 8 * len(sysm.network.valves)), np.int64),
+            done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),
+            ev_kind=np.zeros(n_ev, np.int64), ev_elem=np.zeros(n_ev, np.int64),
             **_valve_monitor(sysm))
         o = self.options
-        rtol = float(o.rtol)
-        atol = float(o.atol) if o.atol is not None else rtol * p_scale
         first = o.first_step if o.first_step is not None else \
             (1e-6 * t_end if math.isfinite(t_end) and t_end > 0 else 1e-9)
-        fo = np.zeros(S.N_FO)
-        fo[S.RTOL], fo[S.ATOL] = rtol, atol
-        fo[S.DT_MAX], fo[S.DT_MIN] = o.dt_max, o.dt_min
+        fo = np.zeros(len(FO))
+        fo[FO.RTOL] = float(o.rtol)
+        dt_max = o.dt_max
+        for _, fun in self._funs:           # sampled callables bound the step
+            if fun.max_step is not None:
+                dt_max = min(dt_max, fun.max_step)
+        fo[FO.DT_MAX], fo[FO.DT_MIN] = dt_max, o.dt_min
         # safety 0.8: fewest rejections for the least work on the single channel and the
-        # 120-channel array (benchmarks/array.py, single_channel.py; 0.7-0.9 measured)
-        fo[S.SAFETY], fo[S.FAC_MAX], fo[S.FAC_MIN] = 0.8, 5.0, 0.2
-        fo[S.KAPPA], fo[S.MASS_TOL] = o.newton_tol, o.mass_tol
-        fo[S.FLUSH] = o.flush * p_scale
-        fo[S.H_RESTART] = first
-        fo[S.P_WET] = o.wet_fraction * p_scale
+        # 120-channel array (benchmarks/array_fill.py, single_channel.py; 0.7-0.9 measured)
+        fo[FO.SAFETY], fo[FO.FAC_MAX], fo[FO.FAC_MIN] = 0.8, 5.0, 0.2
+        fo[FO.KAPPA] = o.newton_tol
+        fo[FO.REINIT_TOL] = 1e-4
+        fo[FO.DGMAX] = o.dgmax
+        fo[FO.H_RESTART] = first
         if o.fixed_step is not None:
-            fo[S.FIXED] = o.fixed_step
+            fo[FO.FIXED] = o.fixed_step
             first = o.fixed_step
-            fo[S.H_RESTART] = o.fixed_step
-        io = np.zeros(S.N_IO, np.int64)
-        io[S.METHOD] = S.METHODS[o.method]
-        io[S.MAXIT] = o.max_newton
-        io[S.REUSE] = 1 if o.jacobian == "reuse" else 0
-        io[S.MAX_STEPS] = o.steps_per_call
-        io[S.N_CH_MON] = n_ch
-        io[S.ACTIVE] = 1 if o.active_set else 0
-        io[S.BUFFER] = o.buffer_cells
+            fo[FO.H_RESTART] = o.fixed_step
+        io = np.zeros(len(IO), np.int64)
+        io[IO.METHOD] = S.METHODS[o.method]
+        io[IO.MAXIT] = o.max_newton
+        io[IO.REUSE] = 1 if o.jacobian == "reuse" else 0
+        io[IO.MAX_STEPS] = o.steps_per_call
+        io[IO.N_CH_MON] = n_ch
+        io[IO.ACTIVE] = 1 if o.active_set else 0
+        io[IO.BUFFER] = o.buffer_cells
+        io[IO.MSBP] = o.msbp
+        io[IO.ATOL_AUTO] = 1 if o.atol is None else 0
+        io[IO.DEBUG] = int(os.environ.get("PEELNET_DEBUG_NEWTON", "0") or 0)
+        # a step is booked from the fluxes of the converged iterate itself (one more
+        # residual per step): it removes the booking noise of stiff cells (the README
+        # valve slam: 1667 against 4492 steps to 0.06 s; a random network: 1130 against
+        # 19646). With floating manifold clusters it is off: there a two-stage ladder
+        # filling from dry then stalls where its middle manifold wets (open bug, issue 12)
+        io[IO.FINAL_BOOK] = 0 if len(self.system.clusters) else 1
         self.fo, self.io = fo, io
-        from .linalg import full_active
-
-        self.act = full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
-        self.st = np.zeros(S.N_ST)
-        self.ist = np.zeros(S.N_IST, np.int64)
-        self.st[S.ATOL_EFF] = atol
-        self.st[S.H] = first
-        self.st[S.FUN_T] = math.nan
+        self.act = empty_active(sysm) if o.active_set else \
+            full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
+        self.st = np.zeros(len(ST))
+        self.ist = np.zeros(len(IST), np.int64)
+        self.cnt = np.zeros(len(CNT), np.int64)
+        self.st[ST.H] = first
+        self.st[ST.FUN_T] = math.nan
+        self.set_pressure_scale(p_scale)
         self.compile_time = 0.0
         self.solve_time = 0.0
         self._adaptive = True
         self.events_raw: list = []
+        self.jumps_located: list = []
+        self._out_next = 0
 
-    @staticmethod
-    def _jumps(s, b):
-        if isinstance(s, Function):
-            return False
-        k = np.flatnonzero(np.asarray(s.times) == b)
-        return bool(k.size and s.left[k[0]] != s.right[k[0]])
+    # -- schedules ----------------------------------------------------------------------
+    def _rebuild_sched(self):
+        sysm = self.system
+        offs, times, left, right, is_fun = self._sched_parts
+        bps = set(float(b) for b in breakpoints(sysm, -math.inf, math.inf))
+        for b in self._found.values():
+            bps |= b
+        bps = np.array(sorted(bps), dtype=float)
+        jump = np.array([self._jumps_at(t) for t in bps], dtype=np.bool_)
+        self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
+                             n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
+
+    def _jumps_at(self, t):
+        for b, nm in enumerate(self.system.boundaries):
+            s = self.system.schedules[nm]
+            if isinstance(s, Function):
+                if t in s.breakpoints or t in self._found.get(b, ()):
+                    if s.limit(t, "left") != s.limit(t, "right"):
+                        return True
+                continue
+            k = np.flatnonzero(np.asarray(s.times) == t)
+            if k.size and s.left[k[0]] != s.right[k[0]]:
+                return True
+        return False
+
+    def _value(self, b, fun, t, side):
+        """A callable's value at ``t``: one-sided at its declared or located jumps."""
+        if t in fun.breakpoints or t in self._found[b]:
+            return fun.limit(t, "left" if side == S.LEFT else "right")
+        return fun.evaluate(t)
+
+    def _locate_jump(self, fun, a, b, va, vb, thr):
+        """Bisect ``(a, b]`` for a jump of ``fun`` larger than ``thr``: keep the half with
+        the larger change until the bracket is one float wide (a jump: return its right
+        end) or the larger change falls below ``thr / 2`` (a steep but continuous
+        change: return None)."""
+        for _ in range(200):
+            m = 0.5 * (a + b)
+            if not (a < m < b):
+                return b
+            vm = fun.evaluate(m)
+            if abs(vm - va) >= abs(vb - vm):
+                if abs(vm - va) < 0.5 * thr:
+                    return None
+                b, vb = m, vm
+            else:
+                if abs(vb - vm) < 0.5 * thr:
+                    return None
+                a, va = m, vm
+        return b
+
+    def _supply_bc(self):
+        """Answer a NEED_BC request; returns False when a jump was located instead (the
+        compiled loop then lands on it)."""
+        tr = float(self.st[ST.T_REQ])
+        side = int(self.ist[IST.SIDE_REQ])
+        t = self.t
+        vals = {}
+        for b, fun in self._funs:
+            vals[b] = self._value(b, fun, tr, side)
+        if side == S.LEFT and tr > t:
+            added = False
+            for b, fun in self._funs:
+                v0 = self._value(b, fun, t, S.RIGHT)
+                thr = self.options.jump_fraction * self._bc_scale[b]
+                thr = thr if thr > 0 else self.options.jump_fraction * max(abs(v0), 1e-300)
+                # the step is sampled at JUMP_SAMPLES points, so an edge pair that leaves
+                # the end values equal (a square wave across one step) is still seen;
+                # only a pulse shorter than h / JUMP_SAMPLES can pass unseen (max_step
+                # bounds h: the guarantee)
+                a, va = t, v0
+                for k in range(1, JUMP_SAMPLES + 1):
+                    tb = tr if k == JUMP_SAMPLES else t + (tr - t) * k / JUMP_SAMPLES
+                    vb = vals[b] if k == JUMP_SAMPLES else fun.evaluate(tb)
+                    if abs(vb - va) > thr:
+                        tj = self._locate_jump(fun, a, tb, va, vb, thr)
+                        if tj is not None and t < tj <= tr and tj not in self._found[b]:
+                            self._found[b].add(tj)
+                            self.jumps_located.append((tj, self.system.boundaries[b]))
+                            added = True
+                            break
+                    a, va = tb, vb
+            if added:
+                self._rebuild_sched()
+                return False
+        for b, v in vals.items():
+            self.work.funvals[b] = v
+        self.st[ST.FUN_T] = tr
+        self.ist[IST.FUN_SIDE] = side
+        return True
+
+    def set_pressure_scale(self, p_scale: float) -> None:
+        """Set the pressure scale: default atol, wet threshold, flushing and the jump
+        thresholds of callable boundaries."""
+        o = self.options
+        self.p_scale = float(p_scale)
+        atol = float(o.atol) if o.atol is not None else float(o.rtol) * self.p_scale
+        self.fo[FO.ATOL] = atol
+        self.st[ST.ATOL_EFF] = max(atol, self.st[ST.ATOL_EFF]) if o.atol is None else atol
+        self.st[ST.P_SCALE] = self.p_scale
+        self.fo[FO.FLUSH] = o.flush * self.p_scale
+        self.fo[FO.P_WET] = o.wet_fraction * self.p_scale
+        sysm = self.system
+        self._bc_scale = {}
+        for b, fun in self._funs:
+            if b < len(sysm.dirichlet):
+                self._bc_scale[b] = self.p_scale
+            else:
+                self._bc_scale[b] = fun.max_abs(self.t_end if math.isfinite(self.t_end)
+                                                else None)
 
     # -- state --------------------------------------------------------------------------
     def init(self, y0: np.ndarray, t0: float = 0.0) -> None:
-        """Start from pressures ``y0`` (length ``n_p``) at time ``t0``."""
+        """Start from pressures ``y0`` (length ``n_p``) at time ``t0``: the cell volumes
+        of ``y0`` are kept and the node pressures made consistent with them (the same
+        re-initialisation as after a jump)."""
         sysm = self.system
         y0 = np.asarray(y0, dtype=float)
         if y0.shape != (sysm.n_p,):
@@ -237,10 +394,11 @@ class Stepper:
         H = self.hist
         H.Y[:] = y0
         H.Tn[:] = t0
-        self.st[S.T] = t0
-        self.ist[S.NHIST] = 1
-        self.ist[S.KORD] = 1
-        self.ist[S.NSAME] = 0
+        self.st[ST.T] = t0
+        self.ist[IST.NHIST] = 1
+        self.ist[IST.KORD] = 1
+        self.ist[IST.NSAME] = 0
+        self.ist[IST.NEED_REINIT] = 1
         # stored volumes exactly as the kernel computes them (so a state at rest has a
         # residual of exactly zero)
         W = self.work
@@ -250,55 +408,63 @@ class Stepper:
         H.Vh[:] = W.V
         H.Bh[:] = 0.0
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
-        pwet = self.fo[S.P_WET]
+        pwet = self.fo[FO.P_WET]
         M = self.mon
-        P0 = W.P
+        for c in range(len(sysm.channels)):
+            o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
+            if (y0[o:e] > pwet).any():
+                M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
+        t_c = _time.perf_counter()
+        compiled = bool(S.advance.signatures)
+        status = self.advance_to(t0)            # the consistent start (compiles once)
+        if not compiled:
+            self.compile_time = _time.perf_counter() - t_c
+            self.solve_time = 0.0
+        if status != S.DONE:
+            raise SolverError(f"could not start: {S.STATUS_TEXT.get(status, status)}")
+        P0 = self.pressures_ext(self.y, t0)
         for k in range(M.v_cell.size):
             c = S.valve_closure(P0[M.v_cell[k]], P0[M.v_ctrl[k]], M.v_U0[k], M.v_alpha[k],
                                 M.v_beta[k], M.v_Uc[k], M.v_Ul[k])
             M.v_prev[k] = c
             M.v_state[k] = 1 if c >= M.v_close[k] else 0
-        for c in range(len(sysm.channels)):
-            o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
-            wet = y0[o:e] > pwet
-            if wet.any():
-                M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
-        self._compile()
 
-    def pressures_ext(self, y, t):
-        """Extended pressure vector (unknowns, then prescribed pressures at ``t``)."""
+    def pressures_ext(self, y, t, from_left=False):
+        """Extended pressure vector (unknowns, then prescribed pressures at ``t``; their
+        limits from the left at a knot when ``from_left``)."""
         sysm = self.system
-        return np.concatenate([np.asarray(y[:sysm.n_p], float), sysm.bc_pressures(t)])
+        return np.concatenate([np.asarray(y[:sysm.n_p], float),
+                               sysm.bc_pressures(t, from_left)])
 
     @property
     def t(self) -> float:
-        return float(self.st[S.T])
+        return float(self.st[ST.T])
 
     @property
     def y(self) -> np.ndarray:
         return self.hist.Y[0]
 
     @property
+    def volumes(self) -> np.ndarray:
+        """Booked cell volumes of the current state (m^3)."""
+        return self.hist.Vh[0]
+
+    @property
     def boundary_volumes(self) -> np.ndarray:
         return self.hist.Bh[0]
 
-    def _compile(self):
-        if S.advance.signatures:
-            return
-        t0 = _time.perf_counter()
-        self._call(self.t)
-        self.compile_time = _time.perf_counter() - t0
-
     def _call(self, t_stop):
         return S.advance(self.system.kern, self.plan, self.lin, self.sched, self.work,
-                         self.hist, self.mon, self.act, self.fo, self.io, self.st, self.ist,
-                         float(t_stop))
+                         self.hist, self.mon, self.act, self.out, self.fo, self.io, self.st,
+                         self.ist, self.cnt, float(t_stop))
 
-    def advance_to(self, t_stop: float, on_budget=None) -> int:
+    def advance_to(self, t_stop: float, on_budget=None, on_output=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
 
         ``on_budget(stepper)`` is called every ``steps_per_call`` steps (progress bars,
         wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
+        ``on_output(t, y, V, B)`` receives each interpolated output (time, pressures,
+        booked cell volumes, boundary volumes), in time order.
         """
         while True:
             t0 = _time.perf_counter()
@@ -307,16 +473,14 @@ class Stepper:
             self.solve_time += dt
             if status == S.BUDGET and self._adaptive:
                 # keep each compiled call near 0.25 s, so Ctrl-C and progress stay prompt
-                done = max(int(self.ist[S.CALL_STEPS]), 1)
+                done = max(int(self.ist[IST.CALL_STEPS]), 1)
                 want = int(done * 0.25 / max(dt, 1e-6))
-                self.io[S.MAX_STEPS] = int(min(max(want, 16), 200000))
+                self.io[IO.MAX_STEPS] = int(min(max(want, 16), 200000))
             if status == S.NEED_BC:
-                tr = float(self.st[S.T_REQ])
-                for b, fun in self._funs:
-                    self.work.funvals[b] = fun.evaluate(tr)
-                self.st[S.FUN_T] = tr
+                self._supply_bc()
                 continue
-            if status == S.EVENTS_FULL:
+            self._drain_outputs(on_output)
+            if status in (S.EVENTS_FULL, S.OUT_FULL):
                 self._drain_events()
                 continue
             self._drain_events()
@@ -326,25 +490,46 @@ class Stepper:
                 continue
             return status
 
+    def _drain_outputs(self, on_output):
+        """Deliver the interpolated outputs buffered by the compiled loop. Safe to call
+        again after an interruption (Ctrl-C inside ``on_output``, or between the compiled
+        call and this one): delivery resumes where it stopped, so no saved time is lost."""
+        n = int(self.ist[IST.OUT_N])
+        O = self.out
+        if on_output is not None:
+            while self._out_next < n:
+                r = self._out_next
+                self._out_next += 1
+                on_output(float(O.T[r]), O.Y[r], O.V[r], O.B[r])
+        self._out_next = 0
+        self.ist[IST.OUT_N] = 0
+
     def _drain_events(self):
-        n = int(self.ist[S.NEV])
+        n = int(self.ist[IST.NEV])
         M = self.mon
         for k in range(n):
             self.events_raw.append((float(M.ev_t[k]), int(M.ev_kind[k]), int(M.ev_elem[k])))
-        self.ist[S.NEV] = 0
+        self.ist[IST.NEV] = 0
 
     def stats(self) -> dict:
-        i = self.ist
-        return {"steps": int(i[S.STEPS]), "rejected": int(i[S.REJECTED]),
-                "newton_iterations": int(i[S.NEWTON]), "jacobians": int(i[S.NJAC]),
-                "factorisations": int(i[S.NFAC]), "residuals": int(i[S.NRES]),
-                "newton_failures": int(i[S.NFAIL]), "compile_time": self.compile_time,
-                "active_set_retries": int(i[S.NBREACH]),
-                "steps_by_order": [int(v) for v in i[S.NORD:S.NORD + 5]],
+        c = self.cnt
+        return {"steps": int(c[CNT.STEPS]), "rejected": int(c[CNT.REJECTED]),
+                "newton_iterations": int(c[CNT.NEWTON]), "jacobians": int(c[CNT.NJAC]),
+                "factorisations": int(c[CNT.NFAC]), "residuals": int(c[CNT.NRES]),
+                "newton_failures": int(c[CNT.NFAIL]), "compile_time": self.compile_time,
+                "active_set_retries": int(c[CNT.NBREACH]),
+                "active_set_full_fallbacks": int(c[CNT.FULL_SET]),
+                "reinitialisations": int(c[CNT.NREINIT]),
+                "reinitialisation_failures": int(c[CNT.REINIT_FAIL]),
+                "jumps_located": [(float(t), b) for t, b in self.jumps_located],
+                "interpolated_outputs": int(c[CNT.NINTERP]),
+                "steps_by_order": [int(c[CNT.ORD1 + k]) for k in range(5)],
                 "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,
-                "rtol": float(self.fo[S.RTOL]), "atol": float(self.fo[S.ATOL])}
+                "rtol": float(self.fo[FO.RTOL]), "atol": float(self.st[ST.ATOL_EFF]),
+                "pressure_scale": float(self.p_scale),
+                "unbooked_volume": float(self.st[ST.UNBOOKED])}
 
     def events(self) -> EventTable:
         sysm = self.system
@@ -458,43 +643,87 @@ class _Snapshot:
         m0, m1 = self.first >= 0, self.last >= 0
         q[m0, 0] = self.fq[self.first[m0]]
         q[m1, 1] = self.fq[self.last[m1]]
-        vol = float(np.dot(self.A, s.w))
         valves = np.stack([P[self.v_cell], self.A[self.v_cell], P[self.v_ctrl]], axis=1) \
             if self.v_cell.size else np.zeros((0, 3))
-        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, vol, valves)
+        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, valves)
+
+
+def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
+    """The pressure scale of a run (Pa): ``given``, else the largest of the prescribed
+    pressures over ``[0, t_end]`` (callables sampled), the initial pressures and, for
+    each flow inlet, the pressure that drives its largest flow through its edges in a
+    steady state (``Phi^-1(Q L)`` for a peeling channel, ``Q / g`` for a manifold).
+    Returns 0 when nothing drives the network."""
+    if given is not None:
+        return float(given)
+    net = system.network
+    vals = [float(np.max(np.abs(y0), initial=0.0))]
+    for n in system.dirichlet:
+        vals.append(system.schedules[n].max_abs(t_end))
+    g = net.graph
+    for n in system.flows:
+        q = system.schedules[n].max_abs(t_end)
+        if q <= 0:
+            continue
+        for u, v, k, d in list(g.in_edges(n, keys=True, data=True)) + \
+                list(g.out_edges(n, keys=True, data=True)):
+            if d["kind"] == "channel":
+                law = net.law(k)
+                vals.append(float(law.inverse_potential(law.potential(0.0) + q * d["length"])))
+            else:
+                vals.append(q / net.manifold_conductance(k))
+    return max(vals)
 
 
 def _default_save_times(t0, t_end, n=101):
     return np.linspace(t0, t_end, n)
 
 
-def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initial="dry",
-             save_at=None, fields=True, out=None, progress=False, wall_time=None,
-             max_steps=None, options: Options | None = None, scene_text=None,
-             beam_samples: int = 1000, **option_overrides) -> Result:
+_RUN_KEYS = ("t_end", "cells", "rtol", "atol", "method", "initial", "save_at", "fields")
+
+
+def _from_scene(scene, t_end, given: dict):
+    """Network and run settings of a :class:`peelnet.scene.Scene`: its ``[run]`` values
+    are the defaults, keywords given to :func:`simulate` override them."""
+    kw = scene.simulate_kwargs(t_end=t_end)
+    for k, v in given.items():
+        if v is not None:
+            kw[k] = v
+    return scene.network, kw
+
+
+def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
+             initial=None, save_at=None, fields=None, out=None, progress=False,
+             wall_time=None, max_steps=None, options: Options | None = None,
+             scene_text=None, beam_samples: int = 1000, pressure_scale=None,
+             memory_limit=None, **option_overrides) -> Result:
     """Simulate the network from ``t = 0`` to ``t_end``.
 
     Parameters
     ----------
-    net : Network
+    net : Network or Scene
+        A network, or a loaded scene (:func:`peelnet.load_scene`): its ``[run]``
+        settings are the defaults and the keywords here override them.
     t_end : float or quantity
         End time (s).
     cells : int or dict
-        Cells per channel (see :func:`peelnet.discretise.discretise`).
+        Cells per channel (see :func:`peelnet.discretise.discretise`); default 64.
     rtol, atol : float
-        Local error tolerances (``atol`` in Pa; default ``rtol`` times the largest
-        prescribed pressure).
+        Local error tolerances (default ``rtol = 1e-4``; ``atol`` in Pa, default ``rtol``
+        times the pressure scale, which follows the largest pressure of the run).
     method : {"bdf", "bdf2", "euler"}
         Time integrator (see :class:`Options`; variable-order BDF by default).
     initial : {"dry", "steady"} or array
-        Zero pressure everywhere, the steady state of the ``t = 0`` boundary values, or
-        explicit pressure unknowns.
+        Zero pressure everywhere (default), the steady state of the ``t = 0`` boundary
+        values, or explicit pressure unknowns. In every case the node pressures are
+        made consistent with the cell volumes first.
     save_at : array, optional
         Times to save; default 101 equally spaced times. 0 and ``t_end`` always saved.
-        The stepper lands on each one (no interpolation), so saved states are solver
-        states and mass balance holds at every saved time.
+        Saved states are interpolated from the integrator's polynomial (order 1-5),
+        volumes with the same weights, so the mass balance holds exactly at every saved
+        time; the pressures agree with the solver's to its local error.
     fields : bool or list of str
-        Store cell fields of all channels, none, or the listed ones.
+        Store cell fields of all channels (default), none, or the listed ones.
     out : path, optional
         HDF5 file written as the run goes (readable after an interrupt or failure).
     progress : bool
@@ -505,6 +734,12 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initia
         Networks with beams: the beams are advanced (exactly, see :mod:`peelnet.beam`)
         through at least this many equally spaced times besides the saved ones, with the
         channel pressures interpolated linearly in between.
+    pressure_scale : float, optional
+        Pressure scale (Pa) of default tolerances and thresholds; by default from the
+        network over the run (:func:`run_pressure_scale`).
+    memory_limit : float or str, optional
+        Refuse a run whose estimated memory exceeds this (bytes, or ``"8 GiB"``);
+        default half the physical memory (:func:`peelnet.discretise.check_memory`).
     options : Options, optional
         Further step-control options; keyword arguments override its fields.
 
@@ -516,159 +751,191 @@ def simulate(net, t_end, *, cells=64, rtol=1e-4, atol=None, method="bdf", initia
     ------
     SolverError
         The step size collapsed or the solution became non-finite; ``err.result`` holds
-        everything saved before.
+        everything computed before (the last reached state included).
     """
+    from .scene import Scene
     from .units import to_si
 
-    t_end = to_si(t_end, "time", "t_end")
+    given = dict(t_end=t_end, cells=cells, rtol=rtol, atol=atol, method=method,
+                 initial=initial, save_at=save_at, fields=fields)
+    if isinstance(net, Scene):
+        if scene_text is None:
+            scene_text = net.text
+        net, run = _from_scene(net, t_end, given)
+    else:
+        run = {k: v for k, v in given.items() if v is not None}
+    if run.get("t_end") is None:
+        raise ValueError("simulate: give t_end (or a scene with run.t_end)")
+    t_end = to_si(run.pop("t_end"), "time", "t_end")
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive finite time, got {t_end!r}")
-    base = options or Options()
-    kw = dict(base.__dict__)
-    kw.update(method=method, rtol=rtol, atol=atol)
-    kw.update(option_overrides)
-    if options is not None:   # explicit Options win over the front-door defaults
-        for k in ("method", "rtol", "atol"):
-            if k not in option_overrides and getattr(options, k) != getattr(Options(), k):
-                kw[k] = getattr(options, k)
-    opts = Options(**kw).check()
+    cells = run.get("cells", 64)
+    initial = run.get("initial", "dry")
+    fields = run.get("fields", True)
+    opts = _options(options, run, option_overrides)
 
     t_setup0 = _time.perf_counter()
+    save = _save_grid(run.get("save_at"), t_end, to_si)
+    n_stored = None if fields is True else (0 if not fields else len(list(fields)))
+    check_memory(net, cells, n_saved=save.size, stored_channels=n_stored, limit=memory_limit)
     system = discretise(net, cells)
     y0 = initial_state(system, initial, cells=cells)
-    p_scale = max(net.pressure_scale(), float(np.max(np.abs(y0), initial=0.0)))
-    if system.flows:
-        try:
-            from .steady_state import steady
-
-            sol = steady(net, 0.0)
-            p_scale = max(p_scale, max(abs(v) for v in sol.pressures.values()))
-        except Exception:  # no steady state (e.g. a dead end fed by a pump): keep scale
-            pass
-    if p_scale <= 0:
-        p_scale = 1.0
-
-    if save_at is None:
-        save = _default_save_times(0.0, t_end)
-    else:
-        save = np.asarray([to_si(x, "time", "save_at") for x in np.atleast_1d(save_at)],
-                          dtype=float)
-        if np.any(~np.isfinite(save)):
-            raise ValueError("save_at: times must be finite")
-        save = np.unique(np.concatenate([[0.0, t_end], save[(save > 0) & (save < t_end)]]))
-    if fields is True:
-        stored = list(system.channels)
-    elif fields is False or fields is None:
-        stored = []
-    else:
-        stored = list(fields)
-        for ch in stored:
-            system.channel_index(ch)
-
-    stp = Stepper(system, opts, p_scale, t_end)
+    stored = _stored_channels(system, fields)
+    targets, beams = _targets(system, save, t_end, beam_samples)
+    p_scale = run_pressure_scale(system, t_end, y0, pressure_scale)
+    stp = Stepper(system, opts, p_scale if p_scale > 0 else 1.0, t_end, out_times=targets[1:])
     t_wall0 = _time.perf_counter()
     stp.setup_time = t_wall0 - t_setup0
     stp.init(y0, 0.0)
-    meta = result_meta(system, stored, float(stp.fo[S.P_WET]))
-    beams = None
-    targets = save
-    if net.beams:
-        from .beam import BeamRunner
-
-        beams = BeamRunner(system)
+    if pressure_scale is None:
+        # the consistent start may reveal the scale (a pump's pressure into a dry channel)
+        p_run = max(p_scale, float(np.max(np.abs(stp.y), initial=0.0)))
+        if p_run > 0 and p_run != stp.p_scale:
+            stp.set_pressure_scale(p_run)
+    meta = result_meta(system, stored, float(stp.fo[FO.P_WET]))
+    if beams is not None:
         meta["beams"] = beams.meta()
-        n_b = int(beam_samples)
-        if n_b < 1:
-            raise ValueError(f"beam_samples must be >= 1, got {beam_samples!r}")
-        grid = np.linspace(0.0, t_end, n_b + 1)
-        # beam times closer to a save time than a millionth of the spacing are that time
-        near = np.abs(grid[:, None] - save[None, :]).min(axis=1) if save.size * grid.size \
-            < 5e7 else np.full(grid.size, np.inf)
-        targets = np.unique(np.concatenate([save, grid[near > 1e-6 * t_end / n_b]]))
     save_set = set(save.tolist())
     snap = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
-    def record(t):
-        P = stp.pressures_ext(stp.y, t)
-        p, a, nodep, q, vol, valves = snap(P)
-        rec.append(t, p, a, nodep, q, stp.boundary_volumes.copy(), vol, valves,
+    def record(t, y, V, B, from_left=True):
+        # a state saved at a jump is the one just before it: boundary values from the
+        # left (the start is the consistent state after its jump: from the right)
+        p, a, nodep, q, valves = snap(stp.pressures_ext(y, t, from_left=from_left))
+        rec.append(t, p, a, nodep, q, B.copy(), float(V.sum()), valves,
                    beams.snapshot() if beams is not None else None)
+
+    def on_output(t, y, V, B):
+        if beams is not None:
+            beams.advance(t, stp.pressures_ext(y, t))
+        if t in save_set:
+            record(t, y, V, B)
 
     if beams is not None:
         beams.start(0.0, stp.pressures_ext(stp.y, 0.0))
-    record(0.0)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=t_end, unit="s", unit_scale=True, desc="simulated time",
-                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}, "
-                              "{postfix}]")
-    state = {"stopped": False, "last_t": 0.0, "t_wall_last": _time.perf_counter(),
-             "steps_last": 0}
-
-    def on_budget(s):
-        if bar is not None:
-            now = _time.perf_counter()
-            steps = int(s.ist[S.STEPS])
-            rate = (steps - state["steps_last"]) / max(now - state["t_wall_last"], 1e-9)
-            bar.update(s.t - state["last_t"])
-            bar.set_postfix_str(f"{rate:.0f} steps/s")
-            state.update(last_t=s.t, t_wall_last=now, steps_last=steps)
-        if wall_time is not None and _time.perf_counter() - t_wall0 > wall_time:
-            state["stopped"] = True
-            return False
-        if max_steps is not None and s.ist[S.STEPS] >= max_steps:
-            state["stopped"] = True
-            return False
-        return None
-
-    if max_steps is not None:
-        stp.io[S.MAX_STEPS] = max(1, min(int(stp.io[S.MAX_STEPS]), int(max_steps)))
-        stp._adaptive = False
+    record(0.0, stp.y, stp.volumes, stp.boundary_volumes, from_left=False)
+    watch = _Watch(stp, progress, t_end, wall_time, max_steps, t_wall0)
     status_text = "complete"
     try:
-        for ts in targets[1:]:
-            status = stp.advance_to(ts, on_budget)
-            if status == S.BUDGET:
-                status_text = "stopped"
-                break
-            if status != S.DONE:
-                raise _Failure(status)
-            if beams is not None:
-                beams.advance(ts, stp.pressures_ext(stp.y, ts))
-            if ts not in save_set:
-                continue
-            record(ts)
-            if bar is not None:
-                bar.update(ts - state["last_t"])
-                state["last_t"] = ts
-    except _Failure as fail:
-        status_text = "failed"
-        res = _finish(stp, rec, "failed", t_wall0)
-        if bar is not None:
-            bar.close()
-        raise _solver_error(stp, fail.status, res) from None
+        status = stp.advance_to(t_end, watch.on_budget, on_output)
+        if status == S.BUDGET:
+            status_text = "stopped"
+            _record_reached(stp, rec, record)
+        elif status != S.DONE:
+            _record_reached(stp, rec, record)
+            res = _finish(stp, rec, "failed", t_wall0)
+            raise _solver_error(stp, status, res) from None
     except KeyboardInterrupt as exc:
-        res = _finish(stp, rec, "interrupted", t_wall0)
-        if bar is not None:
-            bar.close()
-        exc.result = res
+        try:
+            stp._drain_outputs(on_output)       # saves already interpolated, not yet kept
+            stp._drain_events()
+        finally:
+            _record_reached(stp, rec, record)
+        exc.result = _finish(stp, rec, "interrupted", t_wall0)
+        raise
+    except SolverError:
         raise
     except Exception:
         rec.close("failed")
-        if bar is not None:
-            bar.close()
         raise
-    if bar is not None:
-        bar.close()
+    finally:
+        watch.close()
     return _finish(stp, rec, status_text, t_wall0)
 
 
-class _Failure(Exception):
-    def __init__(self, status):
-        self.status = status
+def _options(options, run, overrides) -> Options:
+    """Options from an explicit :class:`Options`, the run settings and keywords."""
+    base = options or Options()
+    kw = {f.name: getattr(base, f.name) for f in _dc_fields(Options)}
+    for k in ("method", "rtol", "atol"):
+        if k in run and (options is None or getattr(options, k) == getattr(Options(), k)):
+            kw[k] = run[k]
+    unknown = set(overrides) - set(kw)
+    if unknown:
+        raise TypeError(f"simulate: unknown option(s) {', '.join(sorted(unknown))}")
+    kw.update(overrides)
+    return Options(**kw).check()
+
+
+def _save_grid(save_at, t_end, to_si) -> np.ndarray:
+    if save_at is None:
+        return _default_save_times(0.0, t_end)
+    save = np.asarray([to_si(x, "time", "save_at") for x in np.atleast_1d(save_at)],
+                      dtype=float)
+    if np.any(~np.isfinite(save)):
+        raise ValueError("save_at: times must be finite")
+    return np.unique(np.concatenate([[0.0, t_end], save[(save > 0) & (save < t_end)]]))
+
+
+def _stored_channels(system, fields) -> list:
+    if fields is True:
+        return list(system.channels)
+    if fields is False or fields is None:
+        return []
+    stored = list(fields)
+    for ch in stored:
+        system.channel_index(ch)
+    return stored
+
+
+def _targets(system, save, t_end, beam_samples):
+    """Output times (saves, plus the beams' sample grid) and the beam runner."""
+    if not system.network.beams:
+        return save, None
+    from .beam import BeamRunner
+
+    beams = BeamRunner(system)
+    n_b = int(beam_samples)
+    if n_b < 1:
+        raise ValueError(f"beam_samples must be >= 1, got {beam_samples!r}")
+    grid = np.linspace(0.0, t_end, n_b + 1)
+    # beam times closer to a save time than a millionth of the spacing are that time
+    idx = np.clip(np.searchsorted(save, grid), 1, save.size - 1)
+    near = np.minimum(np.abs(grid - save[idx - 1]), np.abs(grid - save[idx]))
+    return np.unique(np.concatenate([save, grid[near > 1e-6 * t_end / n_b]])), beams
+
+
+class _Watch:
+    """Progress bar and wall-time / step budgets of a run."""
+
+    def __init__(self, stp, progress, t_end, wall_time, max_steps, t_wall0):
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=t_end, unit="s", unit_scale=True, desc="simulated time",
+                            bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<"
+                                       "{remaining}, {postfix}]")
+        self.wall_time, self.max_steps, self.t_wall0 = wall_time, max_steps, t_wall0
+        self.last_t, self.t_last, self.steps_last = 0.0, _time.perf_counter(), 0
+        if max_steps is not None:
+            stp.io[IO.MAX_STEPS] = max(1, min(int(stp.io[IO.MAX_STEPS]), int(max_steps)))
+            stp._adaptive = False
+
+    def on_budget(self, s):
+        if self.bar is not None:
+            now = _time.perf_counter()
+            steps = int(s.cnt[CNT.STEPS])
+            rate = (steps - self.steps_last) / max(now - self.t_last, 1e-9)
+            self.bar.update(s.t - self.last_t)
+            self.bar.set_postfix_str(f"{rate:.0f} steps/s")
+            self.last_t, self.t_last, self.steps_last = s.t, now, steps
+        if self.wall_time is not None and _time.perf_counter() - self.t_wall0 > self.wall_time:
+            return False
+        if self.max_steps is not None and s.cnt[CNT.STEPS] >= self.max_steps:
+            return False
+        return None
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _record_reached(stp, rec, record):
+    """Save the last reached state when the run ends early (stop, failure, Ctrl-C)."""
+    if rec.t and stp.t > rec.t[-1]:
+        record(stp.t, stp.y, stp.volumes, stp.boundary_volumes)
 
 
 def _finish(stp: Stepper, rec: Recorder, status: str, t_wall0: float) -> Result:
@@ -679,7 +946,20 @@ def _finish(stp: Stepper, rec: Recorder, status: str, t_wall0: float) -> Result:
     stats["t_reached"] = stp.t
     res = rec.result(status, stp.events(), stats)
     stats["mass_balance_error"] = res.mass_balance_error() if res.t.size else math.nan
+    stats["volume_defect"] = _volume_defect(stp)
     return rec.finish(status, stp.events(), stats)
+
+
+def _volume_defect(stp: Stepper) -> float:
+    """Relative difference between the booked volumes and those of the pressures at the
+    last reached state (the Newton tolerance's trace)."""
+    sysm = stp.system
+    A = np.zeros(sysm.n_cells)
+    cell_areas(sysm.kern, stp.pressures_ext(stp.y, stp.t), A)
+    V = A * sysm.w
+    Vb = stp.volumes
+    scale = max(float(np.abs(Vb).sum()), 1e-300)
+    return float(np.abs(V - Vb).sum() / scale)
 
 
 def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
@@ -688,53 +968,15 @@ def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
     worst_i = int(np.argmax(np.abs(wk.err / scale))) if np.any(wk.err) else \
         int(np.argmax(np.abs(wk.R)))
     where = stp.describe_unknown(worst_i)
-    h = float(stp.st[S.H])
-    msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}; "
-           f"last step size {h:.3g} s, worst unknown {where}, last Newton increment "
-           f"{stp.st[S.LAST_DX]:.3g} (error-norm units), largest residual "
-           f"{float(np.max(np.abs(wk.R))) if wk.R.size else 0.0:.3g} m^3. The result up to t = "
-           f"{res.t[-1] if res.t.size else 0:.6g} s is attached as .result. Try a smaller "
-           f"first_step, a looser rtol, or method='euler'.")
-    if int(stp.ist[S.FAIL_WHERE]) == 1 or stp.t == 0.0:
-        hint = _singular_hint(stp.system.network)
-        if hint:
-            msg += " " + hint
+    h = float(stp.st[ST.H])
+    why = S.FAIL_TEXT.get(int(stp.ist[IST.FAIL_WHERE]), "")
+    msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}"
+           f"{' (last: ' + why + ')' if why else ''}; last step size {h:.3g} s, worst "
+           f"unknown {where}, last Newton increment {stp.st[ST.LAST_DX]:.3g} (error-norm "
+           f"units), largest residual "
+           f"{float(np.max(np.abs(wk.R))) if wk.R.size else 0.0:.3g} m^3. The result up to "
+           f"t = {res.t[-1] if res.t.size else 0:.6g} s (the last reached state included) "
+           f"is attached as .result. Try a smaller first_step, a looser rtol, or "
+           f"method='euler'.")
     return SolverError(msg, result=res, time=stp.t, step=h, worst=where,
                        residual=float(np.max(np.abs(wk.R))) if wk.R.size else None)
-
-
-def _singular_hint(net) -> str:
-    """Explain a failed start: nodes tied together by manifolds that reach the rest of
-    the network only through peeling channels. From dry, their common pressure is set
-    by the channels' contact-floor conductance, ~1e-19 of a manifold's, which the node
-    elimination loses to round-off (barely wet channels: Newton cannot start). A fix
-    would eliminate each manifold cluster's common mode apart (summed rows, or
-    GTH-style pivots that keep row excesses); not done yet."""
-    import networkx as nx
-
-    from .discretise import dead_end_manifolds
-
-    g = net.graph
-    dead, _ = dead_end_manifolds(g)
-    edges = [(u, v, k, d) for u, v, k, d in g.edges(keys=True, data=True)
-             if u not in dead and v not in dead]
-    free = {n for n, d in g.nodes(data=True) if d["control"] != "pressure"} - set(dead)
-    man = nx.Graph()
-    man.add_nodes_from(free)
-    man.add_edges_from((u, v) for u, v, _, d in edges
-                       if d["kind"] == "manifold" and u in free and v in free)
-    for comp in nx.connected_components(man):
-        if len(comp) < 2:
-            continue
-        touching = [(k, d) for u, v, k, d in edges if (u in comp) != (v in comp)
-                    or (u in comp and v in comp and d["kind"] == "channel")]
-        if touching and all(d["kind"] == "channel" for _, d in touching):
-            names = sorted(k for k, _ in touching)
-            return (f"Likely cause (a known limitation): nodes "
-                    f"{', '.join(map(repr, sorted(comp)))} are joined by manifolds and reach "
-                    f"the rest only through peeling channels ({', '.join(map(repr, names[:6]))}"
-                    f"{' ...' if len(names) > 6 else ''}), whose conductance at a dry or "
-                    f"barely wet start is 1e-19..1e-12 of a manifold's: the node system is "
-                    f"singular to round-off or Newton cannot start. Start from "
-                    f"initial='steady' (the steady solver handles this network).")
-    return ""

@@ -9,7 +9,9 @@ its import time.
 from __future__ import annotations
 
 import math
+import re
 import numbers
+import threading
 from typing import Callable
 
 __all__ = ["ureg", "to_si", "check_number", "UNITS"]
@@ -28,23 +30,29 @@ UNITS = {
     "dimensionless": "",
     "slope_per_pressure": "1/Pa",
     "force_per_length": "N/m",
+    "memory": "byte",
 }
 
 _UREG = None
+_UREG_LOCK = threading.Lock()
 
 
 def ureg():
-    """The shared pint ``UnitRegistry`` (created on first use)."""
+    """The shared pint ``UnitRegistry`` (created on first use, once, also when threads
+    ask at the same time: quantities of two registries cannot be mixed)."""
     global _UREG
     if _UREG is None:
-        import pint
+        with _UREG_LOCK:
+            if _UREG is None:
+                import pint
 
-        try:  # parsed definitions cached on disk: ~30 ms instead of ~250 ms
-            _UREG = pint.UnitRegistry(cache_folder=":auto:")
-        except Exception:  # pragma: no cover - unwritable cache folder
-            _UREG = pint.UnitRegistry()
-        # Engineering spellings that scene files use.
-        _UREG.define("bar_gauge = bar")
+                try:  # parsed definitions cached on disk: ~30 ms instead of ~250 ms
+                    reg = pint.UnitRegistry(cache_folder=":auto:")
+                except Exception:  # pragma: no cover - unwritable cache folder
+                    reg = pint.UnitRegistry()
+                # Engineering spellings that scene files use.
+                reg.define("bar_gauge = bar")
+                _UREG = reg
     return _UREG
 
 
@@ -94,9 +102,30 @@ def to_si(value, quantity: str, what: str, error: Callable[[str], Exception] = V
 _STR_CACHE: dict = {}
 
 
+#: an exponent written in a quantity string: pint evaluates ``9**9**9`` exactly (a
+#: 370-million-digit integer, minutes) before anything could check it
+_POWER = re.compile(r"(\*\*|\^)\s*\(?\s*([+-]?[\d.]+(?:[eE][+-]?\d+)?)")
+MAX_EXPONENT = 1000.0
+
+
+def parse_quantity(text: str):
+    """``pint`` quantity of a string, refusing exponents above ``MAX_EXPONENT`` and
+    chained powers (``a**b**c``) first (ValueError)."""
+    for m in _POWER.finditer(text):
+        try:
+            e = float(m.group(2))
+        except ValueError:
+            continue
+        if abs(e) > MAX_EXPONENT or _POWER.match(text, m.end()) or \
+                re.match(r"\s*(\*\*|\^)", text[m.end():]):
+            raise ValueError(f"{text!r}: a power is too large (an exponent above "
+                             f"{MAX_EXPONENT:g}, or powers of powers)")
+    return ureg().Quantity(text)
+
+
 def _str_to_si(value, quantity, what, error):
     try:
-        q = ureg().Quantity(value)
+        q = parse_quantity(value)
     except Exception as exc:  # noqa: BLE001 - pint's parser raises many kinds on junk
         # ('0/0' ZeroDivisionError, '/' AssertionError, ...): all mean "cannot read"
         reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__

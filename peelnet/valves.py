@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import as_struct, jit
 from .errors import NetworkError
 from .gap import GapLaw, area_from_gap
 from .kernels import law_at
@@ -290,7 +290,10 @@ def _march(K, pu, pv, pc, q, p_out):
 @jit
 def _column_solve(K, pu, pv, pc, q0, qscale, p_out, out):
     """Steady flux of the column (bracketed Newton on the monotone mismatch) and its
-    derivatives ``(q, dq/dpu, dq/dpv, dq/dpc)`` into ``out``. Returns 0 on success."""
+    derivatives ``(q, dq/dpu, dq/dpv, dq/dpc)`` into ``out``. Returns 0 on success, 1 when
+    no flux up to 4^300 times ``qscale`` brackets the root, 2 when the bracket does not
+    close in 300 iterations, 3 when the march at zero flux is not finite."""
+    K = as_struct(K)              # one reference per call of the march
     dm = np.zeros(4)
     m0 = _march_d(K, pu, pv, pc, 0.0, p_out, dm)
     if m0 == 0.0:
@@ -299,21 +302,29 @@ def _column_solve(K, pu, pv, pc, q0, qscale, p_out, out):
         out[2] = -dm[3] / dm[1]
         out[3] = -dm[2] / dm[1]
         return 0
+    if not np.isfinite(m0):
+        return 3                              # the march itself failed
     sign = 1.0 if m0 > 0 else -1.0
     lo = 0.0                                  # sign * m(lo) > 0
     hi = sign * max(qscale, 1e-300)           # sign * m(hi) <= 0
+    bracketed = False
     for _ in range(300):
         m = _march_d(K, pu, pv, pc, hi, p_out, dm)
         if not (sign * m > 0):
+            bracketed = True
             break
         lo = hi
         hi *= 4.0
+    if not bracketed:
+        return 1                              # no flux up to 4^300 x the scale
     q = q0 if (min(lo, hi) < q0 < max(lo, hi)) else 0.5 * (lo + hi)
+    converged = False
     for _ in range(300):
         m = _march_d(K, pu, pv, pc, q, p_out, dm)
         if m == 0.0:
             lo = q
             hi = q
+            converged = True
             break
         if sign * m > 0:
             lo = q
@@ -323,8 +334,11 @@ def _column_solve(K, pu, pv, pc, q0, qscale, p_out, out):
         if not (min(lo, hi) < qn < max(lo, hi)):
             qn = 0.5 * (lo + hi)
         if abs(hi - lo) <= 4e-16 * max(abs(lo), abs(hi)):
+            converged = True
             break
         q = qn
+    if not converged:
+        return 2                              # the bracket did not close
     # finish on the side that carries the flux all the way (exact derivatives there)
     m = _march_d(K, pu, pv, pc, lo, p_out, dm)
     out[0] = lo
@@ -391,8 +405,10 @@ class ValveColumn:
         if status != 0:
             from .errors import SolverError
 
+            why = {1: "no flux brackets the end pressure", 2: "the flux bracket did not "
+                   "close", 3: "the pressures along the column are not finite"}[status]
             raise SolverError(f"channel {self.channel!r}: no steady flux through its valves "
-                              f"at p = ({pu:g}, {pv:g}) Pa, control {pc:g} Pa")
+                              f"at p = ({pu:g}, {pv:g}) Pa, control {pc:g} Pa ({why})")
         self._q = out[0]
         return out
 

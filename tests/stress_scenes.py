@@ -135,12 +135,13 @@ def all_valves_closed():
 
 
 def pump_dead_end():
-    """A flow inlet into a sealed dry channel: the pressure grows without bound."""
+    """A flow inlet into a sealed dry channel: the pressure grows without bound (the
+    front reaches the end at ~1.1 s; the run stops at 30 kPa-ish times 3)."""
     net = pn.Network(viscosity=MU)
     net.add_inlet("pump", flow=1e-9)
     net.add_junction("end")
     net.add_channel("c", "pump", "end", length=L, radius=R, compliance=A)
-    return net, dict(t_end=1e3, cells=16), dict()
+    return net, dict(t_end=3.0, cells=16), dict()
 
 
 def long_run(steps):

@@ -1,4 +1,10 @@
-"""The active set (dry cells left out of the Newton system) changes no result."""
+"""The active set (dry cells left out of the Newton system) changes no result.
+
+With a fresh iteration matrix at every step (``jacobian="fresh"``) the Newton iterates
+are the same with and without it, so the results are identical to round-off. With the
+default modified Newton the set also decides when the kept matrix is refreshed, so the
+step sequences differ and the results agree to the solver's global error (tested apart).
+"""
 
 from pathlib import Path
 
@@ -15,6 +21,7 @@ CH = dict(radius=0.25e-3, compliance=2.11e-12)
 
 
 def both(net, t_end, **kw):
+    kw.setdefault("jacobian", "fresh")
     a = pn.simulate(net, t_end, active_set=True, **kw)
     b = pn.simulate(net, t_end, active_set=False, **kw)
     return a, b
@@ -77,3 +84,22 @@ def test_junction_and_two_sided_filling():
     net.add_channel("c3", "j", "dead", length=15e-3, **CH)
     a, b = both(net, 0.3, cells=24)
     same(a, b, rtol=1e-8)
+
+
+def test_with_modified_newton_results_agree_to_the_global_error():
+    """Default (kept iteration matrix): with and without the active set, the stored
+    volume and the front agree with each other as well as each agrees with a run at a
+    tolerance ten times tighter."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=20e-3, **CH)
+    a = pn.simulate(net, 0.1, cells=64, active_set=True)
+    b = pn.simulate(net, 0.1, cells=64, active_set=False)
+    ref = pn.simulate(net, 0.1, cells=64, rtol=1e-6, jacobian="fresh")
+    err_a = np.abs(a.vol - ref.vol).max()
+    err_b = np.abs(b.vol - ref.vol).max()
+    assert np.abs(a.vol - b.vol).max() <= 2 * max(err_a, err_b)
+    assert abs(a.front("c")[-1] - b.front("c")[-1]) <= \
+        2 * max(abs(a.front("c")[-1] - ref.front("c")[-1]),
+                abs(b.front("c")[-1] - ref.front("c")[-1]), 1e-9)

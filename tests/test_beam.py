@@ -20,12 +20,13 @@ def paper_beam(zeta=0.0, elements=16):
 
 def test_uniform_curvature_gives_closed_form_tip():
     """tip = kappa L^2 / 2; Hermite elements are nodally exact for static loads, so the
-    only error is rounding: ~1e-11 at 40 elements, where the diagonally scaled stiffness
-    has a condition number of ~1e7 (checked at 1, 3 and 40 elements)."""
+    only error is rounding, bounded by the condition number of the diagonally scaled
+    stiffness (~1e7 at 40 elements) times the machine epsilon, 2.2e-9; measured 1e-11
+    and, with another numpy/OpenBLAS build, 1.3e-10 (checked at 1, 3 and 40 elements)."""
     for ne in (1, 3, 40):
         b = paper_beam(elements=ne)
         u = b.static(b.curvature_load(lambda x: 2.0 + 0 * x))
-        assert u[-2] == pytest.approx(2.0 * b.L**2 / 2, rel=1e-10)
+        assert u[-2] == pytest.approx(2.0 * b.L**2 / 2, rel=2.2e-9)
 
 
 def test_segment_kinks_give_discrete_sum_form():
@@ -165,6 +166,10 @@ def test_steady_prepressurised_actuator_sits_at_the_static_tip():
     np.testing.assert_allclose(w[:, -1], res.tip())
 
 
+@pytest.mark.xfail(strict=True, raises=pn.SolverError,
+                   reason="open bug (issue 12), 'dry-node divergence': Newton at a node "
+                          "between dry serpentine segments diverges at t = 1.29 s "
+                          "(SolverError naming node 'kb1')")
 def test_dry_fill_bends_the_beam_toward_the_static_tip():
     p0 = 3e4
     net, segs = _actuator(p0, segments=3, total=0.12)

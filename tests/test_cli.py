@@ -142,7 +142,8 @@ def test_help_everywhere():
 
 def test_interrupted_run_leaves_a_readable_file(tmp_path):
     """SIGINT to a real `peelnet run`: exit 130, a valid HDF5 file whose saved times are a
-    consistent, increasing prefix of the requested ones."""
+    consistent, increasing prefix of the requested ones followed by the state reached at
+    the moment of the stop (``stats["t_reached"]``)."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "peelnet", "run", str(NETWORKS / "array120.toml"),
            "--t-end", "20", "--set", "run.save.count=2001", "--set", "run.dt_max=1e-4",
@@ -165,8 +166,11 @@ def test_interrupted_run_leaves_a_readable_file(tmp_path):
     assert res.status == "interrupted"
     n = res.t.size
     assert n >= 2 and np.all(np.diff(res.t) > 0)
-    expected = np.linspace(0, 20, 2001)[:n]
-    np.testing.assert_allclose(res.t, expected, rtol=1e-12)
+    assert res.t[-1] == res.stats["t_reached"]
+    grid = np.linspace(0, 20, 2001)
+    m = n - 1 if res.t[-1] not in grid else n       # the reached state is extra
+    np.testing.assert_allclose(res.t[:m], grid[:m], rtol=1e-12)
+    assert m == n or grid[m - 1] < res.t[-1] < grid[m]
     for arr in (res.node_p, res.edge_q, res.bvol, res.vol, res.p_cells):
         assert arr.shape[0] == n
     assert res.mass_balance_error() < 1e-9

@@ -158,8 +158,9 @@ def test_fused_step_kernel_equals_assemble(seed):
     V = np.zeros(K.n_cells)
     bf = np.zeros(system.n_bnd)
     act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
-    assemble_step(K, act, P, q, True, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
-                  np.zeros(K.n_cells))
+    dVJ = np.zeros(K.n_cells)
+    assemble_step(K, act, P, q, True, hb, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
+                  np.zeros(K.n_cells), dVJ, np.zeros(K.n_cells))
     ref_R = -hb * out["F"]
     ref_R[:K.n_cells] += out["V"] - vhist
     np.testing.assert_allclose(R, ref_R, rtol=1e-12, atol=1e-12 * np.abs(ref_R).max())
@@ -168,6 +169,9 @@ def test_fused_step_kernel_equals_assemble(seed):
     _add_cluster_faces(system, Jd, hb)
     np.testing.assert_allclose(Jd, ref_J, rtol=1e-12, atol=1e-12 * np.abs(ref_J).max())
     np.testing.assert_allclose(bf, out["bflux"], rtol=1e-12, atol=1e-30)
+    # the storage derivatives it reports are the diagonal of dV
+    diag = out["dV"][K.cell_pos[:, 0]]
+    np.testing.assert_allclose(dVJ, diag, rtol=1e-14, atol=0)
 
 
 def _add_cluster_faces(system, Jd, hb):
@@ -236,10 +240,11 @@ def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active):
     Jd = np.zeros(system.nnz)
     V0 = np.zeros(K.n_cells)
     z = np.zeros(K.n_cells)
-    assemble_step(K, act, P, np.zeros(0), False, 0.0, np.zeros(K.n_cells), R, Jd, V0,
-                  np.zeros(system.n_bnd), z.copy(), z.copy())
-    assemble_step(K, act, P, np.zeros(0), True, hb, V0 * 0.999, R, Jd, np.zeros(K.n_cells),
-                  np.zeros(system.n_bnd), z.copy(), z.copy())
+    assemble_step(K, act, P, np.zeros(0), False, 0.0, 0.0, np.zeros(K.n_cells), R, Jd, V0,
+                  np.zeros(system.n_bnd), z.copy(), z.copy(), z.copy(), z.copy())
+    assemble_step(K, act, P, np.zeros(0), True, hb, hb, V0 * 0.999, R, Jd,
+                  np.zeros(K.n_cells), np.zeros(system.n_bnd), z.copy(), z.copy(), z.copy(),
+                  z.copy())
     plan = linalg.make_plan_for(system)
     work = linalg.make_work(plan)
     assert linalg.factor(plan, work, Jd, act, hb) == 0

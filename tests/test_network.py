@@ -83,14 +83,23 @@ def test_unknown_name_suggests():
 
 
 def test_component_without_pressure_boundary():
+    """A part fed by a flow inlet only is a valid transient problem (storage makes it
+    well-posed) but has no steady state; a part with no inlet at all is refused."""
     net = simple()
     net.add_junction("a")
     net.add_junction("b")
     net.add_inlet("pump", flow=1e-9)
     net.add_channel("c9", "a", "b", **CH)
     net.add_channel("c10", "pump", "a", **CH)
-    with pytest.raises(NetworkError, match="no pressure boundary.*'a'.*'b'.*'pump'"):
-        net.validate()
+    net.validate()
+    with pytest.raises(NetworkError, match="no steady state.*'a'.*'b'.*'pump'.*flow inlets"):
+        net.validate(steady=True)
+    net2 = simple()
+    net2.add_junction("x")
+    net2.add_junction("y")
+    net2.add_channel("island", "x", "y", **CH)
+    with pytest.raises(NetworkError, match="'x', 'y' has no pressure boundary and no flow"):
+        net2.validate()
 
 
 def test_node_without_edges():

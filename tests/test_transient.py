@@ -124,14 +124,19 @@ def test_callable_schedule_matches_table():
         return 30e3 * min(t / 0.02, 1.0)
 
     out = []
-    for sched in (pn.Ramp(0.0, 0.02, 30e3), pn.Function(ramp, breakpoints=[0.02])):
+    for sched in (pn.Ramp(0.0, 0.02, 30e3), pn.Function(ramp, breakpoints=[0.02]),
+                  pn.Ramp(0.0, 0.02, 30e3)):
         net = pn.Network()
         net.add_inlet("in", pressure=sched)
         net.add_junction("end")
         net.add_channel("c", "in", "end", length=10e-3, **CH)
-        out.append(pn.simulate(net, 0.05, cells=16, rtol=1e-6))
-    np.testing.assert_allclose(out[1].pressure("c"), out[0].pressure("c"), rtol=1e-6,
-                               atol=1e-3)
+        out.append(pn.simulate(net, 0.05, cells=16, rtol=1e-6 if len(out) < 2 else 1e-9))
+    # the callable restarts at its declared breakpoint (it cannot know the kink is
+    # continuous), so its steps differ from the table's; both must be as accurate
+    # against the rtol 1e-9 run (measured 1.0458 Pa for both, 0.55 Pa apart)
+    err = [np.abs(r.pressure("c") - out[2].pressure("c")).max() for r in out[:2]]
+    assert err[1] <= 1.05 * err[0]
+    assert np.abs(out[1].pressure("c") - out[0].pressure("c")).max() <= err[0]
 
 
 def test_callable_that_fails_mid_run_names_the_node():

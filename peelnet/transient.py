@@ -650,7 +650,8 @@ class _Snapshot:
 
 def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
     """The pressure scale of a run (Pa): ``given``, else the largest of the prescribed
-    pressures over ``[0, t_end]`` (callables sampled), the initial pressures and, for
+    pressures over ``[0, t_end]`` (callables sampled; pure valve controls, nodes with no
+    edges, left out), the initial pressures and, for
     each flow inlet, the pressure that drives its largest flow through its edges in a
     steady state (``Phi^-1(Q L)`` for a peeling channel, ``Q / g`` for a manifold).
     Returns 0 when nothing drives the network."""
@@ -658,9 +659,14 @@ def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
         return float(given)
     net = system.network
     vals = [float(np.max(np.abs(y0), initial=0.0))]
-    for n in system.dirichlet:
-        vals.append(system.schedules[n].max_abs(t_end))
     g = net.graph
+    for n in system.dirichlet:
+        if g.degree(n) == 0:
+            # a pure valve control (no edges): its pressure squeezes, it drives no flow,
+            # and as the scale it would loosen atol on the fluid (a 1 MPa control made
+            # atol 100 Pa on a 30 kPa channel: outlet flows 50% off at saved times)
+            continue
+        vals.append(system.schedules[n].max_abs(t_end))
     for n in system.flows:
         q = system.schedules[n].max_abs(t_end)
         if q <= 0:

@@ -7,7 +7,6 @@ import string
 
 import numpy as np
 import pytest
-import hypothesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -212,16 +211,17 @@ def test_random_networks_steady_and_short_transient(seed, n, flow_inlet):
     from dry satisfies mass balance and bounds (floating manifold clusters included)."""
     net = random_network(seed, n_channels=n, n_manifolds=2, flow_inlet=flow_inlet)
     # the steady part's domain: no dead-end parts (hanging off one node, with no inlet or
-    # outlet in them) -- those are the open bug of the test above
-    hypothesis.assume(not _dead_end_parts(net))
-    sol = pn.steady(net)
-    qmax = max(abs(sol.flow(e)) for e in net.edges)
-    for j in net.nodes:
-        if net.node(j)["kind"] != "junction":
-            continue
-        qin = sum(sol.flow(e) for e in net.edges if net.ends(e)[1] == j)
-        qout = sum(sol.flow(e) for e in net.edges if net.ends(e)[0] == j)
-        assert abs(qin - qout) <= 1e-12 * qmax
+    # outlet in them) -- those are the open bug of the test above; the transient runs
+    # on every network
+    if not _dead_end_parts(net):
+        sol = pn.steady(net)
+        qmax = max(abs(sol.flow(e)) for e in net.edges)
+        for j in net.nodes:
+            if net.node(j)["kind"] != "junction":
+                continue
+            qin = sum(sol.flow(e) for e in net.edges if net.ends(e)[1] == j)
+            qout = sum(sol.flow(e) for e in net.edges if net.ends(e)[0] == j)
+            assert abs(qin - qout) <= 1e-12 * qmax
     res = pn.simulate(net, 2e-3, cells=6, save_at=[1e-3])
     assert np.all(np.isfinite(res.p_cells)) and np.all(res.a_cells > 0)
     assert res.mass_balance_error() < 1e-9

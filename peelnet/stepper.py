@@ -698,6 +698,16 @@ def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
 
 
 @jit
+def _divided_difference(w, m, cur, H, i):
+    """``w[0] cur + sum_j w[j] H[j - 1, i]`` for ``j = 1..m`` (a scaled divided
+    difference of unknown ``i`` over the new value and its history)."""
+    r = w[0] * cur
+    for j in range(1, m + 1):
+        r += w[j] * H[j - 1, i]
+    return r
+
+
+@jit
 def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
     """Normalised local errors the step just taken would have had at orders k-1 and k+1.
 
@@ -740,28 +750,14 @@ def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
     sm = 0.0
     sp = 0.0
     for i in range(n_p):
-        cell = i < nc                    # cells on their volumes, nodes on pressure
+        # cells on their volumes, nodes on pressure
+        H = Vh if i < nc else Y
+        cur = Wk.V[i] if i < nc else Wk.y[i]
         if k >= 2:
-            if cell:
-                r = wm[0] * Wk.V[i]
-                for j in range(1, k + 1):
-                    r += wm[j] * Vh[j - 1, i]
-            else:
-                r = wm[0] * Wk.y[i]
-                for j in range(1, k + 1):
-                    r += wm[j] * Y[j - 1, i]
-            r /= Wk.scale[i]
+            r = _divided_difference(wm, k, cur, H, i) / Wk.scale[i]
             sm += r * r
         if M == k + 2:
-            if cell:
-                r = wp[0] * Wk.V[i]
-                for j in range(1, M + 1):
-                    r += wp[j] * Vh[j - 1, i]
-            else:
-                r = wp[0] * Wk.y[i]
-                for j in range(1, M + 1):
-                    r += wp[j] * Y[j - 1, i]
-            r /= Wk.scale[i]
+            r = _divided_difference(wp, M, cur, H, i) / Wk.scale[i]
             sp += r * r
     em = math.sqrt(sm / max(n_p, 1)) if k >= 2 else -1.0
     ep = math.sqrt(sp / max(n_p, 1)) if M == k + 2 else -1.0

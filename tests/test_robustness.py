@@ -6,7 +6,6 @@ import math
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -256,14 +255,20 @@ def test_pressure_scale_comes_from_the_run_not_t0():
 
 # ---------------------------------------------------------------------- guards
 def test_a_billion_cells_is_refused_before_allocating():
+    import tracemalloc
+
     net = one_channel(30e3)
-    t0 = time.perf_counter()
-    with pytest.raises(pn.NetworkError, match=r"cells = 1000000000.*GiB.*memory_limit"):
-        pn.simulate(net, 0.1, cells=10 ** 9)
-    with pytest.raises(pn.NetworkError, match="cells = 10000000"):
-        pn.simulate(net, 0.1, cells=10 ** 7, memory_limit="1 GiB")
-    assert time.perf_counter() - t0 < 60        # nothing was allocated (not a timing test:
-    #                                             a guard that allocated would be killed)
+    tracemalloc.start()
+    try:
+        with pytest.raises(pn.NetworkError, match=r"cells = 1000000000.*GiB.*memory_limit"):
+            pn.simulate(net, 0.1, cells=10 ** 9)
+        with pytest.raises(pn.NetworkError, match="cells = 10000000"):
+            pn.simulate(net, 0.1, cells=10 ** 7, memory_limit="1 GiB")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    # nothing of the system was allocated: 10^7 cells would take ~15 GB (1500 B/cell)
+    assert peak < 100e6
 
 
 def test_info_never_allocates_the_system(tmp_path):

@@ -1,8 +1,8 @@
 """Stress suite, long variants, and the outcome table of issue 6.
 
-Runs every scene of ``tests/stress_scenes.py`` (the tests run short variants) plus the
-pump into a dead end (refused at build time), the 1e6-step long run, and the random
-networks' known limitation; prints and writes the table: outcome, worst mass-balance
+Runs every scene of ``tests/stress_scenes.py`` (the tests run short variants) plus a
+syringe pump into a sealed dry channel and the 1e6-step long run; prints and writes
+the table: outcome, worst mass-balance
 error, worst bound violation (discrete maximum principle, relative to the pressure
 span; with method bdf, which does not guarantee it, and with euler, which does), the
 smallest gap area, and the run time. Writes ``benchmarks/results/stress.json``.
@@ -32,6 +32,7 @@ def fmt(v, spec=".2g"):
 def main():
     rows = []
     scenes = dict(SCENES)
+    scenes["pump into sealed channel"] = pump_dead_end
     scenes["long run 1e6 steps"] = lambda: long_run(1_000_000)
     for name, build in scenes.items():
         net, kw, checks = build()
@@ -44,17 +45,10 @@ def main():
         rows.append(row)
         b = row["bdf"]
         e = row.get("euler", {})
-        print(f"{name:28s} {b['outcome']:11s} mass {fmt(b.get('mass_balance'))}  dmp(bdf) "
+        print(f"{name:28s} {b['outcome']:11s} steps {fmt(b.get('steps'))}  mass "
+              f"{fmt(b.get('mass_balance'))}  dmp(bdf) "
               f"{fmt(b.get('dmp_violation'))}  dmp(euler) {fmt(e.get('dmp_violation'))}  "
               f"min A {fmt(b.get('min_area'))}  {fmt(b['wall'], '.2f')} s", flush=True)
-    net, kw, _ = pump_dead_end()
-    try:
-        pn.simulate(net, kw["t_end"], cells=kw["cells"])
-        outcome = "ran (unexpected)"
-    except pn.NetworkError as exc:
-        outcome = f"NetworkError: {exc}"
-    rows.append({"scene": "pump into dead end", "bdf": {"outcome": outcome}})
-    print(f"{'pump into dead end':28s} {outcome}")
     write("stress", {"rows": rows})
     print(footer())
 

@@ -481,6 +481,60 @@ class Network:
         return [comp for comp in nx.weakly_connected_components(self._g)
                 if not any(self._g.nodes[n]["control"] == "pressure" for n in comp)]
 
+    def dead_end_parts(self) -> dict[str, str]:
+        """Nodes that carry no steady flow, each mapped to the node it hangs from.
+
+        A part of the network that is attached to the rest through a single node (its
+        *root*) and holds no boundary (no pressure or flow node) carries no flow in a
+        steady state, so its pressure is the root's. So is every node of a connected part
+        with a single boundary node (the root). Found in linear time from the block-cut
+        tree: blocks and cut nodes that do not lie between two boundary nodes are pruned
+        leaf by leaf.
+        """
+        g = nx.Graph()
+        g.add_nodes_from(self._g.nodes)
+        g.add_edges_from((u, v) for u, v in self._g.edges())
+        terminal = {n for n, d in self._g.nodes(data=True) if d["control"] in ("pressure", "flow")}
+        root = {}
+        for comp in nx.connected_components(g):
+            t = terminal & comp
+            if len(t) == 1:
+                r = next(iter(t))
+                root.update({n: r for n in comp if n != r})
+            if len(t) <= 1:
+                continue
+            sub = g.subgraph(comp)
+            blocks = [set(b) for b in nx.biconnected_components(sub)]
+            cuts = set(nx.articulation_points(sub))
+            tree = nx.Graph()
+            tree.add_nodes_from(("b", i) for i in range(len(blocks)))
+            tree.add_edges_from((("b", i), ("c", c)) for i, b in enumerate(blocks) for c in b & cuts)
+
+            def is_terminal(x):
+                # a block counts through its own boundary nodes (cut nodes stand apart)
+                return bool((blocks[x[1]] - cuts) & t) if x[0] == "b" else x[1] in t
+
+            leaves = [x for x in tree if tree.degree(x) <= 1 and not is_terminal(x)]
+            while leaves:
+                x = leaves.pop()
+                if x not in tree:
+                    continue
+                nbrs = list(tree[x])
+                tree.remove_node(x)
+                leaves += [y for y in nbrs if tree.degree(y) <= 1 and not is_terminal(y)]
+            live = set()
+            for x in tree:
+                live |= blocks[x[1]] if x[0] == "b" else {x[1]}
+            for r in live:                    # each dead part touches the live set once
+                stack = [m for m in sub[r] if m not in live and m not in root]
+                while stack:
+                    m = stack.pop()
+                    if m in root:
+                        continue
+                    root[m] = r
+                    stack += [k for k in sub[m] if k not in live and k not in root]
+        return root
+
     def pressure_scale(self, t_end=None) -> float:
         """A pressure scale (Pa): the largest prescribed boundary pressure magnitude (over
         ``[0, t_end]`` for callables, sampled; see :meth:`peelnet.Function.max_abs`)."""

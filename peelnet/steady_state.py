@@ -276,6 +276,17 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     """
     net.validate(steady=True)
     E = _Edges(net, cells)
+    # Parts that hang off one node carry no flow: their pressure is their root's (with a
+    # dry root their Jacobian is singular). Their edges are re-attached root to root (zero
+    # flow, exactly) and their nodes leave the unknowns.
+    dead = net.dead_end_parts()
+    alias = np.arange(len(E.nodes))
+    for n, r in dead.items():
+        alias[E.idx[n]] = E.idx[r]
+    dead_e = alias[E.u] != E.u
+    dead_e |= alias[E.v] != E.v
+    E.u, E.v = alias[E.u], alias[E.v]
+    E.ctrl = np.where(E.ctrl >= 0, alias[np.maximum(E.ctrl, 0)], -1)
     edges, nodes, idx, eu, ev = E.names, E.nodes, E.idx, E.u, E.v
     g = net.graph
     nn = len(nodes)
@@ -290,7 +301,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
             p[i] = d["schedule"](t)
         elif d["control"] == "flow":
             inj[i] = d["schedule"](t)
-    free = np.flatnonzero(~fixed)
+    free = np.flatnonzero(~fixed & (alias == np.arange(nn)))
     nf = free.size
     pos = -np.ones(nn, dtype=np.int64)
     pos[free] = np.arange(nf)
@@ -417,6 +428,8 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
         q = q + ev_["du"] * dpn[eu] + ev_["dv"] * dpn[ev] + \
             np.where(ectrl >= 0, ev_["dc"] * dpn[np.maximum(ectrl, 0)], 0.0)
         p = p + dpn
+    q[dead_e] = 0.0
+    p = p[alias]
     # residual: node balance of q, and how well q obeys the edge laws at the final p
     fin = evaluate(p)
     rq = inj.copy()

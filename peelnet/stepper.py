@@ -535,6 +535,38 @@ def _kirchhoff_update(K, LP, A, y, dx):
 
 
 @jit
+def _clip_nodes(K, A, Wk, y, n_p):
+    """Discrete maximum principle at free junctions joined only by peeling channels.
+
+    Such a node stores nothing and every face flux has the sign of its pressure
+    difference, so its balanced pressure lies between the lowest and highest of its
+    neighbours (flow inlets excepted). Between nearly dry cells its balance is flat
+    (conductances ~1e-30): a Newton iterate can leave that range by tens of kPa with a
+    residual of 1e-29 m^3 and look converged. Each iterate is projected back; the
+    projection is the identity at the solution. ``Wk.inc`` keeps the actual increment.
+    """
+    nc = K.n_cells
+    for j in range(K.node_law.size):
+        if K.node_law[j] < 0 or A.node_on[j] == 0 or K.node_src[j] != 0:
+            continue
+        i = nc + j
+        lo = np.inf
+        hi = -np.inf
+        for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
+            f = K.node_face[k]
+            o = K.face_L[f] if K.face_R[f] == i else K.face_R[f]
+            v = y[o] if o < n_p else Wk.P[o]
+            lo = min(lo, v)
+            hi = max(hi, v)
+        if not lo <= hi:
+            continue
+        v = min(max(y[i], lo), hi)
+        if v != y[i]:
+            Wk.inc[i] += v - y[i]
+            y[i] = v
+
+
+@jit
 def _zero_inactive(K, A, y):
     """Inactive cells hold exactly zero (the predictor may have left round-off)."""
     n_ch = K.ch_off.size - 1
@@ -893,6 +925,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             if abs(yi) < flush:
                 yi = 0.0
             y[i] = yi
+        _clip_nodes(K, A, Wk, y, n_p)
         nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure
         st[ST.LAST_DX] = nd
         if io[IO.DEBUG] == 1:
@@ -1135,11 +1168,11 @@ def _project_cells(K, A, Wk, n_p):
 def _emit_outputs(K, Pext, Hi, O, st, ist, cnt, lw):
     """Interpolate the requested output times up to the current time from the BDF
     polynomial of the last step (pressures, booked volumes and boundary volumes with the
-    same weights). Returns True when the buffer filled up first. Cell pressures are then
-    taken from the interpolated volumes through the area law (a cell squeezed onto a
-    valve's leak floor swings its pressure by orders of magnitude for a sliver of
-    volume, so a polynomial through its pressures can land anywhere); ``Pext`` gives
-    prescribed control pressures."""
+    same weights). Returns True when the buffer filled up first. The pressures of cells
+    on a floor (a valve's leak floor, or the contact floor) are then taken from the
+    interpolated volumes through the area law (a cell squeezed onto a floor swings its
+    pressure by orders of magnitude for a sliver of volume, so a polynomial through its
+    pressures can land anywhere); ``Pext`` gives prescribed control pressures."""
     t = st[ST.T]
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
     while ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
@@ -1185,6 +1218,13 @@ def _emit_outputs(K, Pext, Hi, O, st, ist, cnt, lw):
         if exact < 0:
             for i in range(K.n_cells):
                 if O.V[r, i] == K.cell_Vdry[i]:
+                    continue
+                l = K.cell_law[i]
+                if K.law_Ul[l] == 0.0 and \
+                        O.V[r, i] >= K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
+                    # on the open law the pressure polynomial is as good, and a stiff
+                    # cell's booked volume carries its Newton defect (which the
+                    # inverse would turn into a pressure outside the prescribed range)
                     continue
                 c = K.cell_ctrl[i]
                 pc = 0.0

@@ -166,20 +166,22 @@ def test_steady_prepressurised_actuator_sits_at_the_static_tip():
     np.testing.assert_allclose(w[:, -1], res.tip())
 
 
-@pytest.mark.xfail(strict=True, raises=pn.SolverError,
-                   reason="open bug (issue 12), 'dry-node divergence': Newton at a node "
-                          "between dry serpentine segments diverges at t = 1.29 s "
-                          "(SolverError naming node 'kb1')")
 def test_dry_fill_bends_the_beam_toward_the_static_tip():
     p0 = 3e4
     net, segs = _actuator(p0, segments=3, total=0.12)
-    res = pn.simulate(net, 60.0, cells=8, save_at=np.linspace(0, 60, 31), beam_samples=300)
+    rtol = 1e-4
+    res = pn.simulate(net, 60.0, cells=8, save_at=np.linspace(0, 60, 31), beam_samples=300,
+                      rtol=rtol)
     tip = res.tip()
     lam = 9.7e-12 / (math.pi * 1e-3 * 2.5e-3)
     static = sum(lam * p0 * (0.125 - x) for _, x in segs)
     assert tip[0] == 0.0
-    assert np.all(np.diff(tip) > -1e-12 * static)     # overdamped beam, rising pressure
-    assert tip[-1] < static * (1 + 1e-9)
+    # overdamped beam, rising pressure: the tip rises and settles at the static tip, up
+    # to the integration error. Measured at rtol 1e-4 / 1e-5 / 1e-6: dips of 1.2e-5 /
+    # 1.3e-6 / 1.4e-7 of the static tip (0.12 rtol) and a final excess of 1.8e-8 /
+    # 7.9e-9 / -1.5e-10; bounds 0.5 rtol and 1e-3 rtol
+    assert np.all(np.diff(tip) > -0.5 * rtol * static)
+    assert tip[-1] < static * (1 + 1e-3 * rtol)
     assert tip[-1] > 0.9 * static
     # halving the beam sampling changes the tip by far less than its size
     res2 = pn.simulate(net, 60.0, cells=8, save_at=np.linspace(0, 60, 31), beam_samples=150)

@@ -543,7 +543,7 @@ def _clip_nodes(K, A, Wk, y, n_p):
     neighbours (flow inlets excepted). Between nearly dry cells its balance is flat
     (conductances ~1e-30): a Newton iterate can leave that range by tens of kPa with a
     residual of 1e-29 m^3 and look converged. Each iterate is projected back; the
-    projection is the identity at the solution. ``Wk.inc`` keeps the actual increment.
+    projection is the identity at the solution.
     """
     nc = K.n_cells
     for j in range(K.node_law.size):
@@ -562,7 +562,12 @@ def _clip_nodes(K, A, Wk, y, n_p):
             continue
         v = min(max(y[i], lo), hi)
         if v != y[i]:
-            Wk.inc[i] += v - y[i]
+            # the increment that counts for convergence is the larger of Newton's own
+            # and the one taken: a node held on a bound while Newton keeps pushing it
+            # out has not converged
+            act = v - (y[i] - Wk.dx[i])
+            if abs(act) > abs(Wk.inc[i]):
+                Wk.inc[i] = act
             y[i] = v
 
 
@@ -636,7 +641,7 @@ def _scan(P, first, step, n, k, pwet, rel):
 
 
 @jit
-def _monitor(Mo, P, fo, io, t0, t1, ist):
+def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
     """Front-arrival events: the front from one end of a channel reaches the other end.
 
     The filling side is the end whose cell has the higher pressure; its front is
@@ -692,7 +697,13 @@ def _monitor(Mo, P, fo, io, t0, t1, ist):
             Mo.f_e[c] = max(f, 0.0)
     # valves: closure of the most squeezed cell, with hysteresis
     for v in range(Mo.v_cell.size):
-        c = valve_closure(P[Mo.v_cell[v]], P[Mo.v_ctrl[v]], Mo.v_U0[v], Mo.v_alpha[v],
+        # the cell's pressure from its booked volume (as in the saved states): a stiff
+        # squeezed cell keeps its Newton pressure, whose defect made the events chatter
+        i = Mo.v_cell[v]
+        pv = _pressure_of_volume(K, i, V[i], P[Mo.v_ctrl[v]])
+        if not pv == pv:
+            pv = P[i]
+        c = valve_closure(pv, P[Mo.v_ctrl[v]], Mo.v_U0[v], Mo.v_alpha[v],
                           Mo.v_beta[v], Mo.v_Uc[v], Mo.v_Ul[v])
         st_ = Mo.v_state[v]
         thr = Mo.v_close[v] if st_ == 0 else Mo.v_open[v]
@@ -724,7 +735,9 @@ def valve_closure(p, pc, U0, alpha, beta, Uc, Ul):
         u = Ul + D * D / (2.0 * D - (X - Ul))
     uo = U0 + alpha * p
     if uo <= Ul:
-        return 0.0
+        # the fluid pressure opens no gap wider than the leak: shut while the control
+        # squeezes (as Result.closure says), open otherwise
+        return 1.0 if beta * pc > 0.0 else 0.0
     c = (uo - u) / (uo - Ul)
     return min(max(c, 0.0), 1.0)
 
@@ -1148,8 +1161,7 @@ def _project_cells(K, A, Wk, n_p):
     for ch in range(n_ch):
         o = K.ch_off[ch]
         for i in range(o + A.lo[ch], o + A.hi[ch]):
-            if K.law_Ul[K.cell_law[i]] == 0.0 and \
-                    STIFF * Wk.dVJ[i] < Wk.Jd[K.cell_pos[i, 0]] - Wk.dVJ[i]:
+            if STIFF * Wk.dVJ[i] < Wk.Jd[K.cell_pos[i, 0]] - Wk.dVJ[i]:
                 # a stiff cell off any leak floor (its faces pass STIFF times more
                 # than it stores within the step): the projection would turn the booking's Newton
                 # defect into a pressure error (step / cell time) times larger; it
@@ -1165,14 +1177,15 @@ def _project_cells(K, A, Wk, n_p):
 
 
 @jit
-def _emit_outputs(K, Pext, Hi, O, st, ist, cnt, lw):
+def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
     """Interpolate the requested output times up to the current time from the BDF
     polynomial of the last step (pressures, booked volumes and boundary volumes with the
     same weights). Returns True when the buffer filled up first. The pressures of cells
     on a floor (a valve's leak floor, or the contact floor) are then taken from the
     interpolated volumes through the area law (a cell squeezed onto a floor swings its
     pressure by orders of magnitude for a sliver of volume, so a polynomial through its
-    pressures can land anywhere); ``Pext`` gives prescribed control pressures."""
+    pressures can land anywhere); prescribed control pressures are taken at the output
+    time (``Pext``, their values at the step's end, for callables)."""
     t = st[ST.T]
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
     while ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
@@ -1229,7 +1242,15 @@ def _emit_outputs(K, Pext, Hi, O, st, ist, cnt, lw):
                 c = K.cell_ctrl[i]
                 pc = 0.0
                 if c >= 0:
-                    pc = O.Y[r, c] if c < n_p else Pext[c]
+                    if c < n_p:
+                        pc = O.Y[r, c]
+                    elif S.is_fun[c - n_p]:
+                        pc = Pext[c]    # a callable: its value at the step's end
+                    else:
+                        # the control at the output time (its value at the step's end
+                        # under a ramp put a sawtooth into the saved valve pressures)
+                        pc = schedule_value(S.offs, S.times, S.left, S.right, c - n_p,
+                                            tau, True)
                 p = _pressure_of_volume(K, i, O.V[r, i], pc)
                 if p == p:
                     O.Y[r, i] = p
@@ -1300,7 +1321,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     ist[IST.CALL_STEPS] = 0
     while True:
         # -- outputs passed by the last step, then the re-initialisation after a jump ----
-        if _emit_outputs(K, Wk.P, Hi, O, st, ist, cnt, lw):
+        if _emit_outputs(K, S, Wk.P, Hi, O, st, ist, cnt, lw):
             return OUT_FULL
         if ist[IST.NEED_REINIT] == 1:      # a jump: consistent state, then restart
             if _needs_bc(S, st, ist, st[ST.T], RIGHT):
@@ -1542,6 +1563,8 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             Bh[0, b] = Wk.bnew[b]
         pm = st[ST.PMAX]
         for i in range(n_p):
+            if i < nc and K.law_Ul[K.cell_law[i]] > 0.0:
+                continue    # a squeezed valve cell's pressure spikes, it sets no scale
             if abs(Wk.y[i]) > pm:
                 pm = abs(Wk.y[i])
         st[ST.PMAX] = pm
@@ -1568,4 +1591,4 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if io[IO.N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
                 Wk.P[i] = Y[0, i]
-            _monitor(Mo, Wk.P, fo, io, Tn[1], t_new, ist)
+            _monitor(K, Mo, Wk.P, Wk.V, fo, io, Tn[1], t_new, ist)

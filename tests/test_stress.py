@@ -42,26 +42,31 @@ def test_stress_scene_keeps_the_maximum_principle_with_euler(name):
 
 
 @pytest.mark.parametrize("name", ["dry step 1 Pa", "dry step 1 MPa", "drain to 0",
-                                  "manifold 1e8 x channel", pytest.param(
-                                      "valve closed at t=0", marks=pytest.mark.xfail(
-                                          # not strict: measured 3.07e-3 against the
-                                          # bound 3e-3, so it may pass on another CPU
-                                          strict=False, raises=AssertionError,
-                                          reason="open bug (issue 12), 'valve atol "
-                                          "inflation': squeezed valve cells raise the "
-                                          "automatic atol 3 Pa -> 2973 Pa, and the run "
-                                          "started at its steady state drifts 0.3% off "
-                                          "it at rtol 1e-4 (8.5e-7 with the cells left "
-                                          "out of the scale, but then the README valve "
-                                          "takes 8x the steps)"))])
+                                  "manifold 1e8 x channel", "valve closed at t=0"])
 def test_stress_scene_agrees_with_a_refined_run(name):
     """Stored volume at the saved times against rtol 1e-7: within 3e-3 of its maximum at
-    the default rtol 1e-4 (measured 1e-5 .. 1e-3 on these scenes; the global error of an
+    the default rtol 1e-4 (measured 0 .. 2.4e-4 on these scenes; the global error of an
     adaptive run is a few tens of local tolerances)."""
     net, kw, checks = SCENES[name]()
     res, _ = run_and_check(net, kw, checks)
     ref, _ = run_and_check(net, dict(kw, rtol=1e-7), checks)
     np.testing.assert_allclose(res.vol, ref.vol, atol=3e-3 * np.max(ref.vol))
+
+
+@pytest.mark.parametrize("name", ["valve closed at t=0", "all valves closed"])
+def test_shut_valve_started_at_its_steady_state_stays_there(name):
+    """A shut valve started at its steady state stays there: its squeezed cells, whose
+    volume hardly moves with pressure, used to wander to -27 kPa .. 53 kPa within 0.1 s
+    (measured now: every cell within 4e-5 Pa of its start, 1.3e-9 of the span; saved
+    pressures, interpolated inside ~10 long steps, within 3.9e-6 of the span outside
+    [0, 30 kPa]; bounds 1e-7 and 0.1 rtol)."""
+    net, kw, checks = SCENES[name]()
+    res, out = run_and_check(net, kw, dict(dmp=(0.0, 30e3)))
+    assert out["outcome"] == "ok" and out["mass_balance"] < 1e-9
+    for c in net.channels:
+        p = res.pressure(c)
+        np.testing.assert_allclose(p[-1], p[0], rtol=0, atol=1e-7 * 30e3)
+    assert out["dmp_violation"] < 0.1 * 1e-4
 
 
 def test_slammed_valve_short():
@@ -295,3 +300,35 @@ def test_random_scene_mutations_give_a_scene_or_a_scene_error(data):
         assert "mutant.toml" in str(exc)
         return
     assert isinstance(sc.network, pn.Network)
+
+
+def _serpentine(segments):
+    net = pn.Network(viscosity=1e-3)
+    net.add_inlet("in", pressure=pn.Step(0.0, 30e3))
+    pn.serpentine(net, "k", "in", segments=segments, total_length=0.2, radius=1e-3,
+                  compliance=9.7e-12, beam_length=0.125)
+    return net
+
+
+# open bug (issue 12), 'serpentine dry fill': a junction between a nearly dry segment
+# end (~400 Pa) and the next, dry, segment is balanced only to round-off within steps of
+# ~1e-13 s; its converged pressure lands anywhere in its neighbours' range and its error
+# estimate drives the step to zero (SolverError at t = 2.0 s and 5.9 s)
+SERPENTINE_DRY = pytest.mark.xfail(strict=True, raises=pn.SolverError,
+                                   reason="open bug (issue 12): serpentine dry fill")
+
+
+@pytest.mark.parametrize("segments,rtol", [
+    (4, 1e-4), (6, 1e-3), (6, 1e-5),
+    pytest.param(3, 1e-3, marks=SERPENTINE_DRY), pytest.param(5, 1e-4, marks=SERPENTINE_DRY)])
+def test_serpentine_fills_from_dry(segments, rtol):
+    """A sealed serpentine (the actuator's core) filled from dry for 10 s: fronts pass
+    every junction between dry segments (6 of 9 segment/rtol pairs failed before the
+    junction projection; the two marked still do)."""
+    net = _serpentine(segments)
+    res = pn.simulate(net, 10.0, rtol=rtol, save_at=np.linspace(0, 10, 11))
+    assert res.mass_balance_error() < 1e-9
+    for n in net.nodes:
+        # within the range to 1e-2 rtol, as the scenes above (measured: round-off)
+        p = res.node_pressure(n)
+        assert p.min() > -1e-2 * rtol * 30e3 and p.max() < 30e3 * (1 + 1e-2 * rtol)

@@ -176,6 +176,35 @@ def test_closing_and_reopening_conserves_mass():
     assert v[np.argmin(abs(res.t - 0.2))] < v[0]
 
 
+def test_saved_closure_follows_a_control_ramp_without_a_sawtooth():
+    """Saved states inside a step take the prescribed control at their own time: with
+    its value at the step's end, the saved closure under a ramp fell back by up to 0.023
+    at every step (measured now: non-decreasing to 9e-9; bound 1e-6)."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    net.add_inlet("ctl", pressure=pn.Piecewise([0.0, 0.4, 0.6], [0.0, 0.0, 3e5]))
+    net.add_channel("c", "in", "out", **CH)
+    net.add_valve("v", channel="c", span=(0.4, 0.6), control="ctl", coupling=0.3)
+    for method in ("bdf", "euler"):
+        res = pn.simulate(net, 0.53, cells=48, initial="steady", method=method,
+                          save_at=np.linspace(0.49, 0.53, 81))
+        c = res.closure("v")[1:]
+        assert c[-1] > 0.99 and np.diff(c).min() > -1e-6
+
+
+def test_monitor_closure_of_a_cell_below_the_leak_is_shut_while_squeezed():
+    """A squeezed cell whose fluid pressure opens no gap wider than the leak is shut
+    (as Result.closure says); it used to read 0 (open) and emit a false valve_opened."""
+    from peelnet.stepper import valve_closure
+
+    U0, alpha, beta, Uc, Ul = 1.0, 1e-5, 1e-5, 0.01, 1e-3
+    p = -(U0 - Ul) / alpha - 1.0           # u_open below the leak
+    assert valve_closure(p, 3e5, U0, alpha, beta, Uc, Ul) == 1.0
+    assert valve_closure(p, 0.0, U0, alpha, beta, Uc, Ul) == 0.0
+    assert valve_closure(0.0, 0.0, U0, alpha, beta, Uc, Ul) == 0.0
+
+
 def test_steady_with_valves_balances_and_initial_steady_stays():
     net = ring(50e3)
     sol = pn.steady(net, cells=32)
@@ -186,15 +215,10 @@ def test_steady_with_valves_balances_and_initial_steady_stays():
     np.testing.assert_allclose(res.pressure("c")[-1], p, rtol=1e-6, atol=1e-3)
 
 
-@pytest.mark.xfail(run=False, strict=True,
-                   reason="open bug (issue 12), 'valve floor economics': after the step-core "
-                          "rewrite the 4.5 s cascade takes > 400 s (valve cells on their "
-                          "leak floor keep the step small); not run, to keep the suite "
-                          "within its time")
 def test_cascade_closing_times_scale_like_distance_squared():
     """Identical taps and valves on one dry control line: closing times are ordered by
     distance and follow t ~ x^2 (the line's similarity solution) within 2%.
-    Measured: deviations 1.6%, 0.4%, 0.2%, 0.1%, 0.03% against the last tap."""
+    Measured: deviations 1.5%, 0.37%, 0.13%, 0.03%, 0.007% against the last tap."""
     from peelnet.scene import load_scene
 
     sc = load_scene(NETWORKS / "valve_cascade.toml")

@@ -51,6 +51,44 @@ def _load(args):
 
 # ---------------------------------------------------------------------------------------
 
+def _table(rows, header=None, indent="  ", left=1) -> list:
+    """Lines of a text table: the first ``left`` columns (names) left-aligned, the
+    values right-aligned."""
+    rows = [list(map(str, r)) for r in rows]
+    allr = ([list(header)] if header else []) + rows
+    if not allr:
+        return []
+    widths = [max(len(r[k]) for r in allr) for k in range(len(allr[0]))]
+    fmt = lambda r: indent + "  ".join(  # noqa: E731
+        c.ljust(w) if k < left else c.rjust(w) for k, (c, w) in enumerate(zip(r, widths)))
+    return [fmt(r) for r in allr]
+
+
+def final_table(res, limit=20) -> list:
+    """Lines of the end-of-run summary: every boundary node with its final pressure,
+    flow into the network and volume taken in, then the final pressures of the other
+    nodes (the first ``limit`` of them)."""
+    from .units import format_si
+
+    t = res.t[-1]
+    kinds = {n: d["kind"] for n, d in res.meta["nodes"].items()}
+    lines = [f"boundaries at t = {format_si(t, 's')} (flow into the network, positive in):"]
+    lines += _table([[b, kinds.get(b, ""), format_si(res.node_pressure(b)[-1], "Pa"),
+                      format_si(res.boundary_flow(b)[-1], "m^3/s"),
+                      format_si(res.boundary_volume(b)[-1], "m^3")]
+                     for b in res.meta["boundaries"]],
+                    header=["node", "kind", "pressure", "flow in", "volume in"], left=2)
+    inner = [n for n in res.nodes if n not in set(res.meta["boundaries"])]
+    if inner:
+        lines.append(f"node pressures at t = {format_si(t, 's')}:")
+        lines += _table([[n, format_si(res.node_pressure(n)[-1], "Pa")]
+                         for n in inner[:limit]])
+        if len(inner) > limit:
+            lines.append(f"  ... and {len(inner) - limit} more nodes (--limit N to show "
+                         f"more; all values in result.h5)")
+    return lines
+
+
 def _n_saves(run):
     from .scene import save_times
 
@@ -135,13 +173,15 @@ def cmd_steady(args) -> int:
                                                  "residual": sol.residual, "wall_s": wall},
                                                 indent=1))
     if not args.quiet:
-        width = max(len(n) for n in sc.network.nodes + sc.network.edges)
+        from .units import format_si
+
         print(f"steady state of {sc.name}: {sol.iterations} Newton iterations, relative "
               f"imbalance {sol.residual:.1e}, {_fmt_time(wall)}")
-        for r in rows[: args.limit]:
-            print(f"  {r['node']:<{width}}  {r['pressure_Pa'] / 1e3:12.6g} kPa")
-        for r in erows[: args.limit]:
-            print(f"  {r['edge']:<{width}}  {r['flow_m3s'] * 1e9 * 60:12.6g} uL/min")
+        for line in _table([[r["node"], format_si(r["pressure_Pa"], "Pa")]
+                            for r in rows[: args.limit]] +
+                           [[r["edge"], format_si(r["flow_m3s"], "m^3/s")]
+                            for r in erows[: args.limit]]):
+            print(line)
         if len(rows) + len(erows) > 2 * args.limit:
             print(f"  ... (all values in {out / 'steady.json'})")
     if args.plot:
@@ -184,11 +224,13 @@ def cmd_run(args) -> int:
         print(f"\npeelnet: interrupted; {n} saved times up to t = {tt:g} s kept in {h5}",
               file=sys.stderr)
         return EXIT_INTERRUPT
+    from .units import format_si
+
     st = res.stats
     files = [h5]
     if args.csv or sc.output.get("csv"):
-        res.to_csv(out / "series.csv")
-        files.append(out / "series.csv")
+        res.to_csv(out / "series.csv", events_path=out / "events.csv")
+        files += [out / "series.csv", out / "events.csv"]
     plots = sc.output.get("plots", True) if args.plot is None else args.plot
     if plots:
         from .plot import make_all
@@ -203,11 +245,13 @@ def cmd_run(args) -> int:
               f"{st['mass_balance_error']:.1e}")
         for b in res.meta.get("beams", {}):
             tip = res.tip(b)
-            print(f"beam {b!r}: tip {1e3 * tip[0]:.4g} mm -> {1e3 * tip[-1]:.4g} mm")
+            print(f"beam {b!r}: tip {format_si(tip[0], 'm')} -> {format_si(tip[-1], 'm')}")
         if len(res.events):
             print(f"events: {len(res.events)} (first: {res.events[0].kind} "
-                  f"{res.events[0].element} at {res.events[0].time:.4g} s)")
+                  f"{res.events[0].element} at {format_si(res.events[0].time, 's')})")
         print("wrote " + ", ".join(str(f) for f in files))
+        for line in final_table(res, args.limit):
+            print(line)
     return EXIT_OK
 
 
@@ -258,10 +302,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write pictures (default: as the scene asks)")
     sp.add_argument("--no-plot", dest="plot", action="store_false", help="no pictures")
     sp.add_argument("--no-gif", action="store_true", help="no animation")
-    sp.add_argument("--csv", action="store_true", help="also write series.csv")
+    sp.add_argument("--csv", action="store_true",
+                    help="also write series.csv (time series) and events.csv")
     sp.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     sp.add_argument("--wall-time", type=float, help="stop cleanly after this many seconds")
     sp.add_argument("--max-steps", type=int, help="stop cleanly after this many steps")
+    sp.add_argument("--limit", type=int, default=20,
+                    help="node pressures listed in the final table (default 20)")
     sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("steady", help="solve the steady state of a scene",

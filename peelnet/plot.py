@@ -130,16 +130,7 @@ def plot_fronts(res, path, channels=None):
 
 def boundary_flows(res):
     """Flow into the network through every boundary node, at the saved times."""
-    out = {}
-    for b in res.meta["boundaries"]:
-        q = np.zeros(res.t.size)
-        for e, d in res.meta["edges"].items():
-            if d["u"] == b:
-                q += res.flow(e, "start")
-            if d["v"] == b:
-                q -= res.flow(e, "end")
-        out[b] = q
-    return out
+    return {b: res.boundary_flow(b) for b in res.meta["boundaries"]}
 
 
 def plot_boundary_flows(res, path):

@@ -66,12 +66,47 @@ class EventTable:
         sel = self.where(kind, element)
         return sel[0].time if len(sel) else math.nan
 
+    @property
+    def via(self) -> list:
+        return [e.via for e in self._ev]
+
+    def to_pandas(self):
+        """The events as a ``pandas.DataFrame`` with columns ``time`` (s), ``kind``,
+        ``element`` and ``via`` (the channel a front came through; empty otherwise), one
+        row per event in time order. Needs pandas (``pip install 'peelnet[pandas]'``)."""
+        pd = _pandas()
+        return pd.DataFrame({"time": pd.Series(self.time, dtype=float),
+                             "kind": pd.Series(self.kind, dtype=object),
+                             "element": pd.Series(self.element, dtype=object),
+                             "via": pd.Series(self.via, dtype=object)})
+
+    def to_csv(self, path) -> None:
+        """The events as CSV: ``time_s, kind, element, via`` (a header line only when
+        the run had none)."""
+        import csv
+
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["time_s", "kind", "element", "via"])
+            for e in self._ev:
+                w.writerow([repr(e.time), e.kind, e.element, e.via])
+
     def __repr__(self):
         if not self._ev:
             return "EventTable(empty)"
         lines = [f"{'time (s)':>14}  {'kind':<14}  {'element':<16}  via"]
         lines += [f"{e.time:14.6g}  {e.kind:<14}  {e.element:<16}  {e.via}" for e in self._ev]
         return "\n".join(lines)
+
+
+def _pandas():
+    """pandas, or an ImportError that says how to get it (it is an optional extra)."""
+    try:
+        import pandas
+    except ImportError:
+        raise ImportError("to_pandas() needs pandas, an optional dependency of peelnet: "
+                          "pip install 'peelnet[pandas]' (or pip install pandas)") from None
+    return pandas
 
 
 def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
@@ -278,6 +313,21 @@ class Result:
             raise NetworkError(f"{node!r} is not a boundary node (boundaries: {', '.join(b)})")
         return self.bvol[:, b.index(node)]
 
+    def boundary_flow(self, node: str) -> np.ndarray:
+        """Flow into the network through boundary ``node`` at the saved times (m^3/s):
+        the flows of its edges, counted positive into the network; the time derivative
+        of :meth:`boundary_volume`."""
+        b = self.meta["boundaries"]
+        if node not in b:
+            raise NetworkError(f"{node!r} is not a boundary node (boundaries: {', '.join(b)})")
+        q = np.zeros(self.t.size)
+        for e, d in self.meta["edges"].items():
+            if d["u"] == node:
+                q += self.flow(e, "start")
+            if d["v"] == node:
+                q -= self.flow(e, "end")
+        return q
+
     @property
     def valves(self) -> list:
         return list(self.meta.get("valves", {}))
@@ -332,29 +382,75 @@ class Result:
                 f"{len(self.channels)} channels, {self.stats.get('steps', '?')} steps>")
 
     # -- files -------------------------------------------------------------------------
-    def to_csv(self, path) -> None:
-        """Time series as CSV: node pressures (Pa), edge flows at start and end (m^3/s),
-        channel fronts (m), boundary volumes (m^3) and the stored volume (m^3)."""
+    #: columns of :meth:`to_pandas` and :meth:`to_csv`: quantity -> (SI unit, CSV name)
+    SERIES = {"pressure": ("Pa", "p_{}_Pa"), "flow_start": ("m^3/s", "q_{}_start_m3s"),
+              "flow_end": ("m^3/s", "q_{}_end_m3s"), "front": ("m", "front_{}_m"),
+              "closure": ("", "closure_{}"), "tip": ("m", "tip_{}_m"),
+              "boundary_flow": ("m^3/s", "q_in_{}_m3s"),
+              "boundary_volume": ("m^3", "volume_in_{}_m3"),
+              "volume": ("m^3", "stored_volume_m3")}
+
+    def series_columns(self) -> list:
+        """Every time series of the run as ``(quantity, element, values)`` in a fixed
+        order: node pressures, edge flows at start and end, fronts of the channels whose
+        fields were stored, valve closures, beam tips, boundary flows and volumes, the stored
+        volume (element ``"network"``). Units are those of :attr:`SERIES` (SI)."""
+        cols = [("pressure", n, self.node_pressure(n)) for n in self.nodes]
+        for e in self.edges:
+            cols.append(("flow_start", e, self.flow(e, "start")))
+        for e in self.edges:
+            cols.append(("flow_end", e, self.flow(e, "end")))
+        if self.p_cells is not None:
+            cols += [("front", c, self.front(c)) for c in self.channels
+                     if self.meta["channels"][c].get("stored", True)]
+        cols += [("closure", v, self.closure(v)) for v in self.valves]
+        cols += [("tip", b, self.tip(b)) for b in self.meta.get("beams", {})]
+        cols += [("boundary_flow", b, self.boundary_flow(b)) for b in self.meta["boundaries"]]
+        cols += [("boundary_volume", b, self.boundary_volume(b))
+                 for b in self.meta["boundaries"]]
+        cols.append(("volume", "network", self.vol))
+        return cols
+
+    def to_pandas(self):
+        """Time series as a ``pandas.DataFrame`` indexed by saved time (s, index name
+        ``"time"``), with ``MultiIndex`` columns ``(quantity, element)``:
+        ``("pressure", node)`` (Pa), ``("flow_start", edge)`` and ``("flow_end", edge)``
+        (m^3/s, positive start -> end), ``("front", channel)`` (m, nan once wet),
+        ``("closure", valve)`` (0 open .. 1 shut), ``("tip", beam)`` (m),
+        ``("boundary_flow", node)`` (m^3/s into the network through a boundary),
+        ``("boundary_volume", node)`` (m^3 in through a boundary) and
+        ``("volume", "network")`` (m^3 stored). ``df["pressure"]`` is then a table of
+        node pressures, ``df.xs("c1", axis=1, level="element")`` everything about
+        ``c1``. Needs pandas (``pip install 'peelnet[pandas]'``)."""
+        pd = _pandas()
+        cols = self.series_columns()
+        index = pd.MultiIndex.from_tuples([(q, e) for q, e, _ in cols],
+                                          names=["quantity", "element"])
+        data = np.column_stack([v for _, _, v in cols]) if cols else \
+            np.zeros((self.t.size, 0))
+        return pd.DataFrame(data, index=pd.Index(self.t, name="time"), columns=index)
+
+    def to_csv(self, path, events_path="auto") -> None:
+        """Time series as CSV (the columns of :meth:`series_columns`, SI units in the
+        header names: ``t_s, p_in_Pa, q_c1_start_m3s, front_c1_m, ...``) and the events
+        as a second CSV (``time_s, kind, element, via``): ``events_path``, by default
+        ``<stem>_events.csv`` next to ``path``; ``None`` writes no events file."""
         import csv
+        from pathlib import Path
 
         cols = {"t_s": self.t}
-        for n in self.nodes:
-            cols[f"p_{n}_Pa"] = self.node_pressure(n)
-        for e in self.edges:
-            cols[f"q_{e}_start_m3s"] = self.flow(e, "start")
-            cols[f"q_{e}_end_m3s"] = self.flow(e, "end")
-        if self.p_cells is not None:
-            for c in self.channels:
-                if self.meta["channels"][c].get("stored", True):
-                    cols[f"front_{c}_m"] = self.front(c)
-        for b in self.meta["boundaries"]:
-            cols[f"volume_in_{b}_m3"] = self.boundary_volume(b)
-        cols["stored_volume_m3"] = self.vol
+        for q, e, v in self.series_columns():
+            cols[self.SERIES[q][1].format(e)] = v
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(list(cols))
             for k in range(self.t.size):
                 w.writerow([repr(float(v[k])) for v in cols.values()])
+        if events_path == "auto":
+            path = Path(path)
+            events_path = path.with_name(f"{path.stem}_events.csv")
+        if events_path is not None:
+            self.events.to_csv(events_path)
 
     def save(self, path) -> None:
         """Write the result to an HDF5 file (read it back with :func:`peelnet.load`)."""

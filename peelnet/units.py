@@ -14,7 +14,7 @@ import numbers
 import threading
 from typing import Callable
 
-__all__ = ["ureg", "to_si", "check_number", "UNITS"]
+__all__ = ["ureg", "to_si", "check_number", "UNITS", "format_si", "si_prefix", "axis_unit"]
 
 #: SI unit of each physical quantity peelnet takes as input.
 UNITS = {
@@ -180,3 +180,74 @@ def check_number(x: float, what: str, error: Callable[[str], Exception] = ValueE
     if maximum is not None and x > maximum:
         raise error(f"{what}: must be <= {maximum:g} {unit}".rstrip() + f", got {shown}")
     return x
+
+
+# -- display: one unit convention for tables, messages and plots -------------------------
+
+#: SI prefixes from femto to tera, ASCII (``u`` for micro) so that a printed value can be
+#: pasted back into a scene file ("764 mPa", "0.5 uL/s" are what pint reads there)
+SI_PREFIXES = ((1e-15, "f"), (1e-12, "p"), (1e-9, "n"), (1e-6, "u"), (1e-3, "m"),
+               (1.0, ""), (1e3, "k"), (1e6, "M"), (1e9, "G"), (1e12, "T"))
+
+#: units shown in another (still SI-derived) unit than they are computed in: volumes in
+#: litres and flows in litres per second, like the inputs ("0.5 uL/s"); a prefix on m^3
+#: would be cubed (1 mm^3 = 1e-9 m^3), which nobody reads at a glance
+_DISPLAY = {"m^3/s": ("L/s", 1e3), "m**3/s": ("L/s", 1e3), "m^3": ("L", 1e3),
+            "m**3": ("L", 1e3)}
+
+
+def _display(unit: str):
+    return _DISPLAY.get(unit, (unit, 1.0))
+
+
+def si_prefix(magnitude: float):
+    """``(factor, prefix)`` putting ``|magnitude|`` in ``[1, 1000)`` (f .. T).
+
+    Outside the prefixed range (and for 0, nan and inf) the unprefixed unit:
+    ``(1.0, "")``.
+    """
+    m = abs(float(magnitude))
+    if not (math.isfinite(m) and SI_PREFIXES[0][0] <= m < 1000 * SI_PREFIXES[-1][0]):
+        return 1.0, ""
+    return [(f, pre) for f, pre in SI_PREFIXES if m >= f][-1]
+
+
+def format_si(value: float, unit: str, sig: int = 3) -> str:
+    """``value`` (in the SI ``unit``) as a string with an SI prefix chosen by magnitude
+    and ``sig`` significant figures: ``format_si(7.63897e-4, "Pa") == "764 uPa"``,
+    ``format_si(1e-9, "m^3/s") == "1 uL/s"``, ``format_si(30e3, "Pa") == "30 kPa"``.
+
+    Volumes are shown in litres and flows in litres per second (the inputs' ``uL/s``).
+    Trailing zeros are dropped. Values beyond the prefixes (below 1e-15 or from 1e15 on
+    after the unit's display factor) use an exponent, ``"2.5e-18 Pa"``, and so does a
+    bare number (``unit=""``: a prefix letter would read as a unit).
+    """
+    shown, mult = _display(unit)
+    x = float(value) * mult
+    if not math.isfinite(x) or x == 0:
+        return f"{0 if x == 0 else x} {shown}".rstrip()
+    x = float(f"{x:.{sig}g}")          # 999.7 -> 1000, which takes the next prefix
+    m = abs(x)
+    if not shown or not (SI_PREFIXES[0][0] <= m < 1000 * SI_PREFIXES[-1][0]):
+        return f"{x:.{sig}g} {shown}".rstrip()
+    f, pre = si_prefix(x)
+    mant = x / f
+    decimals = max(sig - 1 - int(math.floor(math.log10(abs(mant)) + 1e-12)), 0)
+    num = f"{mant:.{decimals}f}"
+    if "." in num:
+        num = num.rstrip("0").rstrip(".")
+    return f"{num} {pre}{shown}"
+
+
+def axis_unit(values, unit: str):
+    """``(multiplier, label)`` for plotting ``values`` (SI ``unit``) on one axis: the
+    prefix that puts the largest finite magnitude in ``[1, 1000)``; ``values * multiplier``
+    are then in ``label`` (``axis_unit([0, 2e4], "Pa") == (1e-3, "kPa")``)."""
+    import numpy as np
+
+    shown, mult = _display(unit)
+    v = np.abs(np.asarray(values, float)) * mult
+    v = v[np.isfinite(v)]
+    top = float(v.max()) if v.size else 0.0
+    f, pre = si_prefix(top)
+    return mult / f, f"{pre}{shown}"

@@ -21,6 +21,7 @@ _LAZY = {
     "load_scene": "scene", "save_scene": "scene", "parse_scene": "scene", "Scene": "scene",
     "fit_valve": "valves", "Beam": "beam", "serpentine": "beam",
     "fit_slope_per_pressure": "beam", "sweep": "sweeps", "fit_compliance": "calibrate",
+    "fit_flow_curve": "calibrate", "fit_steady_flows": "calibrate",
 }
 
 

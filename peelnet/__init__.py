@@ -7,7 +7,7 @@ accepted). See ``DESIGN.md``-derived docs in the README.
 
 __version__ = "0.1.0"
 
-from .errors import NetworkError, PeelnetError, SceneError, SolverError
+from .errors import ModelRangeWarning, NetworkError, PeelnetError, SceneError, SolverError
 from .gap import DEFAULT_CONTACT_GAP, G, GapLaw, thin_gap_flux
 from .network import Network
 from .results import EventTable, Result, load
@@ -43,5 +43,5 @@ __all__ = [
     "Network", "steady", "simulate", "load", "Result", "SteadySolution", "EventTable",
     "Options", "Stepper", "Step", "Ramp", "Piecewise", "Constant", "Function", "GapLaw", "G",
     "thin_gap_flux", "DEFAULT_CONTACT_GAP", "PeelnetError", "NetworkError", "SceneError",
-    "SolverError", "__version__", *_LAZY,
+    "SolverError", "ModelRangeWarning", "__version__", *_LAZY,
 ]

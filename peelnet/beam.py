@@ -44,9 +44,16 @@ import numpy as np
 from .errors import NetworkError
 
 __all__ = ["Beam", "serpentine", "fit_slope_per_pressure", "BETA1", "add_beam",
-           "geometric_slope_per_pressure"]
+           "geometric_slope_per_pressure", "SMALL_DEFLECTION", "check_deflection_range"]
 
 BETA1 = 1.8751040687119611     # first root of cos(b) cosh(b) = -1
+
+#: largest deflection, as a fraction of the beam length, inside the small-deflection
+#: range of the model: at |w| = 0.1 L the slope of a uniformly bent cantilever is 0.2
+#: rad at the tip, where the linear curvature w'' differs from the true curvature
+#: w'' / (1 + w'^2)^(3/2) by 6%; the true (circular-arc) tip lies 0.7% of L lower and
+#: 0.7% of L nearer the clamp than the linear model's. Beyond, the error grows fast.
+SMALL_DEFLECTION = 0.1
 
 
 def _hermite(xi, h):
@@ -211,6 +218,39 @@ class Beam:
 
     def dofs(self, q) -> np.ndarray:
         return self.modes @ q
+
+
+def check_deflection_range(res, limit: float = SMALL_DEFLECTION, stacklevel: int = 2) -> list:
+    """Warn (:class:`peelnet.ModelRangeWarning`) for every beam of result ``res`` whose
+    largest deflection ``max |w|`` over the run exceeds ``limit`` times its length.
+
+    Returns the names of the beams out of range. ``simulate`` calls this at the end of
+    every run with beams.
+    """
+    import warnings
+
+    from .errors import ModelRangeWarning
+    from .units import format_si
+
+    out = []
+    for name, d in res.meta.get("beams", {}).items():
+        L = float(d["x"][-1])
+        w = np.abs(res.series[f"beam/{name}"])
+        if not w.size or not np.any(np.isfinite(w)):
+            continue
+        k = np.unravel_index(int(np.nanargmax(w)), w.shape)
+        wmax = float(w[k])
+        if wmax > limit * L:
+            out.append(name)
+            warnings.warn(ModelRangeWarning(
+                f"beam {name!r}: deflection {format_si(wmax, 'm')} at t = "
+                f"{format_si(res.t[k[0]], 's')} is {wmax / L:.2g} of its length "
+                f"{format_si(L, 'm')}, beyond the small-deflection range of the "
+                f"Euler-Bernoulli model (|w| <= {limit:g} L); the tip is overestimated. "
+                f"Check slope_per_pressure (the geometric estimate a / (pi r offset) is "
+                f"only an order of magnitude; calibrate it with pn.fit_slope_per_pressure) "
+                f"or the pressures."), stacklevel=stacklevel + 1)
+    return out
 
 
 def geometric_slope_per_pressure(compliance, radius, offset) -> float:

@@ -6,11 +6,18 @@ points raise, and every message names the offending item.
 
 from __future__ import annotations
 
-__all__ = ["PeelnetError", "NetworkError", "SceneError", "SolverError"]
+__all__ = ["PeelnetError", "NetworkError", "SceneError", "SolverError", "ModelRangeWarning"]
 
 
 class PeelnetError(Exception):
     """Base class of every error peelnet raises on purpose."""
+
+
+class ModelRangeWarning(UserWarning):
+    """A result left the range in which its model holds (a beam bent beyond the small
+    deflections of Euler-Bernoulli theory, say): the numbers are what the model says,
+    not what the device would do. The message names the element, how far out it went
+    and what to change."""
 
 
 class NetworkError(PeelnetError, ValueError):

@@ -596,7 +596,8 @@ def result_meta(system: System, stored: list, p_wet: float) -> dict:
                             radius=d["radius"], u=u, v=v, stored=keep,
                             store_offset=off if keep else -1)
         off += n if keep else 0
-    nodes = {n: dict(index=k, kind=net.node(n)["kind"], pos=net.node(n).get("pos"))
+    nodes = {n: dict(index=k, kind=net.node(n)["kind"], pos=net.node(n).get("pos"),
+                     control=net.node(n).get("control"))
              for k, n in enumerate(net.nodes)}
     edges = {e: dict(index=k, kind=net.edge(e)["kind"], u=net.ends(e)[0], v=net.ends(e)[1])
              for k, e in enumerate(net.edges)}
@@ -847,7 +848,12 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         raise
     finally:
         watch.close()
-    return _finish(stp, rec, status_text, t_wall0)
+    res = _finish(stp, rec, status_text, t_wall0)
+    if beams is not None:
+        from .beam import check_deflection_range
+
+        check_deflection_range(res, stacklevel=2)
+    return res
 
 
 def _options(options, run, overrides) -> Options:

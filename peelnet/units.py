@@ -240,13 +240,19 @@ def format_si(value: float, unit: str, sig: int = 3) -> str:
 
 
 def axis_unit(values, unit: str):
-    """``(multiplier, label)`` for plotting ``values`` (SI ``unit``) on one axis: the
-    prefix that puts the largest finite magnitude in ``[1, 1000)``; ``values * multiplier``
+    """``(multiplier, label)`` for plotting ``values`` (SI ``unit``; an array, or a list
+    of arrays of any shapes) on one axis: the prefix that puts the largest finite
+    magnitude in ``[1, 1000)``; ``values * multiplier``
     are then in ``label`` (``axis_unit([0, 2e4], "Pa") == (1e-3, "kPa")``)."""
     import numpy as np
 
     shown, mult = _display(unit)
-    v = np.abs(np.asarray(values, float)) * mult
+    if isinstance(values, (list, tuple)):       # arrays of different lengths
+        parts = [np.ravel(np.asarray(x, float)) for x in values]
+        v = np.concatenate(parts) if parts else np.zeros(0)
+    else:
+        v = np.ravel(np.asarray(values, float))
+    v = np.abs(v) * mult
     v = v[np.isfinite(v)]
     top = float(v.max()) if v.size else 0.0
     f, pre = si_prefix(top)

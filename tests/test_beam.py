@@ -273,3 +273,51 @@ def test_bad_serpentine_in_a_scene_names_the_key(tmp_path):
     p.write_text(text)
     with pytest.raises(pn.SceneError, match=r"beam 'beam'.serpentine.inlet: unknown node 'inn'"):
         pn.load_scene(p)
+
+
+def test_large_deflection_warns_naming_the_beam():
+    """The geometric slope estimate at 1 bar bends the beam far beyond 0.1 L: a
+    ModelRangeWarning names the beam, its largest deflection and the limit."""
+    net, segs = _actuator(1e5, segments=3, total=0.12)
+    lam = 9.7e-12 / (math.pi * 1e-3 * 2.5e-3)
+    static = sum(lam * 1e5 * (0.125 - x) for _, x in segs)
+    assert static > 0.1 * 0.125                        # the case is out of range
+    with pytest.warns(pn.ModelRangeWarning, match=r"beam 'beam': deflection .* of its "
+                      r"length 125 mm, beyond the small-deflection range .*0\.1 L"):
+        res = pn.simulate(net, 0.2, cells=6, initial="steady", beam_samples=10)
+    assert np.max(np.abs(res.deflection()[2])) > 0.1 * 0.125
+
+
+def test_deflection_within_range_does_not_warn():
+    import warnings
+
+    from peelnet.beam import check_deflection_range
+
+    net, segs = _actuator(1e4, segments=3, total=0.12)   # 1/10 of the pressure above
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = pn.simulate(net, 0.2, cells=6, initial="steady", beam_samples=10)
+    tip = float(np.max(np.abs(res.tip())))
+    assert 0.01 * 0.125 < tip < 0.1 * 0.125
+    # the limit is a parameter: the same result is out of a tighter range
+    with pytest.warns(pn.ModelRangeWarning):
+        assert check_deflection_range(res, limit=0.5 * tip / 0.125) == ["beam"]
+
+
+def test_shipped_actuator_scenes_stay_in_the_small_deflection_range():
+    """The static tip at each scene's final inlet pressure (uniform pressure in the
+    sealed core: the steady state at t_end) is within 0.1 L, computed with the finite
+    element beam (independent of the closed-form sum)."""
+    from peelnet.beam import SMALL_DEFLECTION, beam_model
+
+    for name in ("soft_actuator", "soft_actuator_prepressurised"):
+        sc = pn.load_scene(f"networks/{name}.toml")
+        net = sc.network
+        sol = pn.steady(net, t=sc.run["t_end"])
+        beam, lam = beam_model(net, "beam")
+        segs = net.beams["beam"]["segments"]
+        p = np.array([sol.pressure(net.ends(e)[0]) for e, _ in segs])
+        assert np.all(p > 0.9e5 if "pre" in name else p > 0.45e5)
+        F = beam.kink_matrix([x for _, x in segs]) @ (lam * p)
+        tip = beam.static(F)[-2]
+        assert 0.02 * beam.L < tip < SMALL_DEFLECTION * beam.L, (name, tip)

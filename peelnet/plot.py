@@ -180,7 +180,8 @@ def plot_fronts(res, path, channels=None):
     ax = fig.subplots()
     Lmax = max([res.meta["channels"][c]["length"] for c in chans] or [1.0])
     zm, zu = axis_unit(Lmax, "m")
-    n_fit = 0
+    unfit = {"seen at fewer than two saves (save more often: run.save)": [],
+             "not advancing like sqrt(t)": []}
     for ch in chans:
         f = fronts[ch]
         L = res.meta["channels"][ch]["length"]
@@ -192,16 +193,20 @@ def plot_fronts(res, path, channels=None):
             tt = np.linspace(max(t0, 0.0), min(res.t[-1], t_hit), 200)
             ax.plot(tt, c * np.sqrt(np.maximum(tt - t0, 0.0)) * zm, "--", color=col, lw=1,
                     label=f"{format_si(c, 'm')}/sqrt(s) sqrt(t - {format_si(t0, 's')})")
-            n_fit += 1
+        else:
+            seen = np.isfinite(f) & (f > 0) & (f < 0.95 * L)
+            unfit[list(unfit)[0] if seen.sum() < 2 else list(unfit)[1]].append(ch)
         arr = _arrivals(res, ch)
         if arr:
             ax.plot(arr, [L * zm] * len(arr), "x", color=col, ms=7, mew=1.5)
     if not chans:
         ax.text(0.5, 0.5, "no front inside a channel at any saved time\nand no front arrival "
                 "among the events", ha="center", va="center", transform=ax.transAxes)
-    elif n_fit < len(chans):
-        ax.set_title("a front seen at fewer than two saves has no fit: save more often "
-                     "(run.save)", fontsize=8)
+    notes = [f"no fit for {', '.join(v[:3])}{' ...' if len(v) > 3 else ''}: {why}"
+             for why, v in unfit.items() if v]
+    if notes:
+        ax.set_title("\n".join(notes), fontsize=8)
+    ax.set_xlim(0.0, float(res.t[-1]))
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"front position from the channel start ({zu})")
     if chans:

@@ -122,7 +122,7 @@ def test_fronts_message_when_saves_miss_the_front(tmp_path):
     assert len(res.events) == 1
     fig = plot.plot_fronts(res, None)
     ax = fig.axes[0]
-    assert "save more often" in ax.get_title()
+    assert "no fit for c: seen at fewer than two saves (save more often" in ax.get_title()
     assert [line.get_marker() for line in ax.lines].count("x") == 1
 
 

@@ -506,7 +506,7 @@ def animate_network(res, path, frames=40, fps=10):
     def draw(frame):
         for c in list(ax.collections):
             c.remove()
-        for t in list(ax.texts) + list(ax.artists):
+        for t in list(ax.texts) + list(ax.artists) + list(ax.lines):
             t.remove()
         if ax.get_legend() is not None:
             ax.get_legend().remove()

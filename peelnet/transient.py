@@ -703,7 +703,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
              initial=None, save_at=None, fields=None, out=None, progress=False,
              wall_time=None, max_steps=None, options: Options | None = None,
              scene_text=None, beam_samples: int = 1000, pressure_scale=None,
-             memory_limit=None, **option_overrides) -> Result:
+             memory_limit=None, event_saves: bool = True, **option_overrides) -> Result:
     """Simulate the network from ``t = 0`` to ``t_end``.
 
     Parameters
@@ -725,7 +725,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         values, or explicit pressure unknowns. In every case the node pressures are
         made consistent with the cell volumes first.
     save_at : array, optional
-        Times to save; default 101 equally spaced times. 0 and ``t_end`` always saved.
+        Times to save; default 101 equally spaced times, plus extra saves around events
+        (see ``event_saves``). 0 and ``t_end`` always saved.
         Saved states are interpolated from the integrator's polynomial (order 1-5),
         volumes with the same weights, so the mass balance holds exactly at every saved
         time; the pressures agree with the solver's to its local error.
@@ -744,6 +745,11 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     pressure_scale : float, optional
         Pressure scale (Pa) of default tolerances and thresholds; by default from the
         network over the run (:func:`run_pressure_scale`).
+    event_saves : bool
+        With the default save grid, also save states on a 10x finer grid within two
+        save intervals of every event (front reaching a node, valve closing or
+        opening), at most 2 extra per save (:mod:`peelnet.saving`); only when the
+        memory limit allows 3x the saves. Explicit ``save_at`` times are kept as given.
     memory_limit : float or str, optional
         Refuse a run whose estimated memory exceeds this (bytes, or ``"8 GiB"``);
         default half the physical memory (:func:`peelnet.discretise.check_memory`).
@@ -784,11 +790,13 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     t_setup0 = _time.perf_counter()
     save = _save_grid(run.get("save_at"), t_end, to_si)
     n_stored = None if fields is True else (0 if not fields else len(list(fields)))
+    fine = _fine_times(net, cells, save, event_saves and run.get("save_at") is None,
+                       n_stored, memory_limit)
     check_memory(net, cells, n_saved=save.size, stored_channels=n_stored, limit=memory_limit)
     system = discretise(net, cells)
     y0 = initial_state(system, initial, cells=cells)
     stored = _stored_channels(system, fields)
-    targets, beams = _targets(system, save, t_end, beam_samples)
+    targets, beams = _targets(system, np.union1d(save, fine), t_end, beam_samples)
     p_scale = run_pressure_scale(system, t_end, y0, pressure_scale)
     stp = Stepper(system, opts, p_scale if p_scale > 0 else 1.0, t_end, out_times=targets[1:])
     t_wall0 = _time.perf_counter()
@@ -806,18 +814,34 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     snap = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
-    def record(t, y, V, B, from_left=True):
+    def record(t, y, V, B, from_left=True, series=None):
         # a state saved at a jump is the one just before it: boundary values from the
         # left (the start is the consistent state after its jump: from the right)
         p, a, nodep, q, valves = snap(stp.pressures_ext(y, t, from_left=from_left))
-        rec.append(t, p, a, nodep, q, B.copy(), float(V.sum()), valves,
-                   beams.snapshot() if beams is not None else None)
+        if series is None and beams is not None:
+            series = beams.snapshot()
+        rec.append(t, p, a, nodep, q, B.copy(), float(V.sum()), valves, series)
+
+    saver = None
+    if fine.size:
+        from .saving import EVENT_WINDOW, MAX_EXTRA, EventSaver
+
+        saver = EventSaver(stp, lambda t, y, V, B, series: record(t, y, V, B, series=series),
+                           save, fine, EVENT_WINDOW * t_end / max(save.size - 1, 1),
+                           MAX_EXTRA * save.size)
 
     def on_output(t, y, V, B):
         if beams is not None:
             beams.advance(t, stp.pressures_ext(y, t))
-        if t in save_set:
+        if saver is not None:
+            if saver.wants(t):
+                saver.on_output(t, y, V, B, beams.snapshot() if beams is not None else None)
+        elif t in save_set:
             record(t, y, V, B)
+
+    def saves_done():
+        if saver is not None:
+            saver.finish()
 
     if beams is not None:
         beams.start(0.0, stp.pressures_ext(stp.y, 0.0))
@@ -826,6 +850,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     status_text = "complete"
     try:
         status = stp.advance_to(t_end, watch.on_budget, on_output)
+        saves_done()
         if status == S.BUDGET:
             status_text = "stopped"
             _record_reached(stp, rec, record)
@@ -838,6 +863,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
             stp._drain_outputs(on_output)       # saves already interpolated, not yet kept
             stp._drain_events()
         finally:
+            saves_done()
             _record_reached(stp, rec, record)
         exc.result = _finish(stp, rec, "interrupted", t_wall0)
         raise
@@ -868,6 +894,22 @@ def _options(options, run, overrides) -> Options:
         raise TypeError(f"simulate: unknown option(s) {', '.join(sorted(unknown))}")
     kw.update(overrides)
     return Options(**kw).check()
+
+
+def _fine_times(net, cells, save, wanted, n_stored, memory_limit) -> np.ndarray:
+    """The fine output grid of event saves (:mod:`peelnet.saving`), or none when not
+    ``wanted`` or when the memory limit would not hold the extra saves."""
+    from .errors import NetworkError
+    from .saving import MAX_EXTRA, fine_times
+
+    if not wanted:
+        return np.zeros(0)
+    try:
+        check_memory(net, cells, n_saved=save.size * (1 + MAX_EXTRA), stored_channels=n_stored,
+                     limit=memory_limit)
+    except NetworkError:
+        return np.zeros(0)
+    return fine_times(save)
 
 
 def _save_grid(save_at, t_end, to_si) -> np.ndarray:

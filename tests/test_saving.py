@@ -1,0 +1,97 @@
+"""Event-aware saving: extra saved states around events, without changing the run."""
+
+import numpy as np
+import pytest
+
+import peelnet as pn
+from peelnet.saving import EVENT_REFINE, EVENT_WINDOW, MAX_EXTRA, fine_times
+
+CH = dict(radius=0.25e-3, compliance=2.11e-12)
+
+
+def ring(control):
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    net.add_inlet("ctl", pressure=control)
+    net.add_channel("c", "in", "out", length=20e-3, **CH)
+    net.add_valve("v", channel="c", span=(0.4, 0.6), control="ctl", coupling=0.3)
+    return net
+
+
+@pytest.fixture(scope="module")
+def pair():
+    net = ring(pn.Piecewise([0.0, 0.2, 0.4], [0.0, 3e5, 0.0]))
+    kw = dict(cells=24, initial="steady")
+    return (pn.simulate(net, 0.6, event_saves=True, **kw),
+            pn.simulate(net, 0.6, event_saves=False, **kw))
+
+
+def test_fine_times():
+    t = fine_times([0.0, 1.0, 3.0], refine=4)
+    np.testing.assert_allclose(t, [0.25, 0.5, 0.75, 1.5, 2.0, 2.5])
+    assert fine_times([0.0, 1.0], refine=1).size == 0
+
+
+def test_extra_saves_sit_around_events_and_change_nothing_else(pair):
+    ev, plain = pair
+    assert plain.t.size == 101 and len(ev.events) >= 2
+    assert ev.stats["steps"] == plain.stats["steps"]          # interpolation only
+    common = np.isin(ev.t, plain.t)
+    assert common.sum() == plain.t.size
+    # the grid's states are the very same numbers
+    np.testing.assert_array_equal(ev.node_p[common], plain.node_p)
+    np.testing.assert_array_equal(ev.p_cells[common], plain.p_cells)
+    np.testing.assert_array_equal(ev.closure("v")[common], plain.closure("v"))
+    extra = ev.t[~common]
+    dt = 0.6 / 100
+    assert extra.size > 0 and np.all(np.diff(ev.t) > 0)
+    # every extra save is within the window of an event, on the 10x finer grid
+    dist = np.min(np.abs(extra[:, None] - ev.events.time[None, :]), axis=1)
+    assert np.all(dist <= EVENT_WINDOW * dt * (1 + 1e-9))
+    k = np.round(extra / (dt / EVENT_REFINE))
+    np.testing.assert_allclose(extra, k * dt / EVENT_REFINE, rtol=1e-9)
+    # and around each event the whole fine grid of the window is there: the saved
+    # spacing drops tenfold
+    for te in ev.events.time:
+        near = ev.t[np.abs(ev.t - te) < EVENT_WINDOW * dt * 0.999]
+        assert near.size >= 2 * EVENT_WINDOW * EVENT_REFINE - 2
+        assert np.max(np.diff(near)) == pytest.approx(dt / EVENT_REFINE, rel=1e-6)
+    assert ev.mass_balance_error() < 1e-9
+
+
+def test_explicit_saves_are_kept_as_given():
+    res = pn.simulate(ring(pn.Step(0.1, 3e5)), 0.3, cells=16, initial="steady",
+                      save_at=np.linspace(0, 0.3, 31))
+    assert len(res.events) >= 1
+    np.testing.assert_allclose(res.t, np.linspace(0, 0.3, 31), rtol=1e-12)
+
+
+def test_extra_saves_are_capped_and_written_to_the_file(tmp_path):
+    """A valve chattering at its closing threshold (hundreds of events) keeps at most
+    MAX_EXTRA extra saves per grid save; the HDF5 file holds the same times."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_inlet("ctl", pressure=pn.Step(0.005, 200e3))
+    net.add_junction("j")
+    net.add_outlet("out")
+    net.add_channel("c1", "in", "j", length=5e-3, **CH)
+    net.add_channel("c2", "j", "out", length=5e-3, **CH)
+    net.add_valve("v1", channel="c2", span=(0.4, 0.6), control="ctl", coupling=0.3)
+    res = pn.simulate(net, 0.03, cells=16, out=tmp_path / "r.h5")
+    assert len(res.events) > 50
+    assert 101 < res.t.size <= 101 * (1 + MAX_EXTRA)
+    back = pn.load(tmp_path / "r.h5")
+    np.testing.assert_array_equal(back.t, res.t)
+    assert res.mass_balance_error() < 1e-9
+
+
+def test_no_extra_saves_when_the_memory_limit_would_not_hold_them():
+    from peelnet.discretise import memory_estimate
+
+    net = ring(pn.Piecewise([0.0, 0.2, 0.4], [0.0, 3e5, 0.0]))
+    lo = memory_estimate(net, 24, n_saved=101)["total"]
+    hi = memory_estimate(net, 24, n_saved=101 * (1 + MAX_EXTRA))["total"]
+    assert hi > lo
+    res = pn.simulate(net, 0.6, cells=24, initial="steady", memory_limit=0.5 * (lo + hi))
+    assert res.t.size == 101 and len(res.events) >= 2

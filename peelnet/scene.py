@@ -67,7 +67,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "rtol": ("float", False, 1e-4), "atol": ("pressure", False, None),
             "method": ("str", False, "bdf"), "initial": ("str", False, "dry"),
             "save": ("save", False, None), "dt_max": ("time", False, None),
-            "first_step": ("time", False, None), "jacobian": ("str", False, "fresh")},
+            "first_step": ("time", False, None), "jacobian": ("str", False, "fresh"),
+            "event_saves": ("bool", False, None)},
     "output": {"fields": ("fields", False, True), "plots": ("plots", False, True),
                "csv": ("bool", False, False), "gif": ("bool", False, True)},
 }
@@ -136,6 +137,10 @@ class Scene:
         save = kw.pop("save", None)
         if save is not None and kw.get("t_end") is not None:
             kw["save_at"] = save_times(save, kw["t_end"])
+            if "count" in save and not save.get("geometric"):
+                # a grid asked for by its count is refined around events like the
+                # default one (run.event_saves = false keeps it as it is)
+                kw.setdefault("event_saves", True)
         kw.setdefault("fields", self.output.get("fields", True))
         return kw
 

@@ -703,7 +703,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
              initial=None, save_at=None, fields=None, out=None, progress=False,
              wall_time=None, max_steps=None, options: Options | None = None,
              scene_text=None, beam_samples: int = 1000, pressure_scale=None,
-             memory_limit=None, event_saves: bool = True, **option_overrides) -> Result:
+             memory_limit=None, event_saves: bool | None = None,
+             **option_overrides) -> Result:
     """Simulate the network from ``t = 0`` to ``t_end``.
 
     Parameters
@@ -745,11 +746,12 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     pressure_scale : float, optional
         Pressure scale (Pa) of default tolerances and thresholds; by default from the
         network over the run (:func:`run_pressure_scale`).
-    event_saves : bool
-        With the default save grid, also save states on a 10x finer grid within two
-        save intervals of every event (front reaching a node, valve closing or
-        opening), at most 2 extra per save (:mod:`peelnet.saving`); only when the
-        memory limit allows 3x the saves. Explicit ``save_at`` times are kept as given.
+    event_saves : bool, optional
+        Also save states on a 10x finer grid within two save intervals of every event
+        (front reaching a node, valve closing or opening), at most 2 extra per save
+        (:mod:`peelnet.saving`), when the memory limit allows 3x the saves. Default
+        (None): for the default save grid and a scene's ``save = {count = N}``; explicit
+        ``save_at`` times are kept as given unless ``event_saves=True``.
     memory_limit : float or str, optional
         Refuse a run whose estimated memory exceeds this (bytes, or ``"8 GiB"``);
         default half the physical memory (:func:`peelnet.discretise.check_memory`).
@@ -790,8 +792,9 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     t_setup0 = _time.perf_counter()
     save = _save_grid(run.get("save_at"), t_end, to_si)
     n_stored = None if fields is True else (0 if not fields else len(list(fields)))
-    fine = _fine_times(net, cells, save, event_saves and run.get("save_at") is None,
-                       n_stored, memory_limit)
+    if event_saves is None:
+        event_saves = run.get("event_saves", run.get("save_at") is None)
+    fine = _fine_times(net, cells, save, bool(event_saves), n_stored, memory_limit)
     check_memory(net, cells, n_saved=save.size, stored_channels=n_stored, limit=memory_limit)
     system = discretise(net, cells)
     y0 = initial_state(system, initial, cells=cells)

@@ -147,6 +147,7 @@ def test_interrupted_run_leaves_a_readable_file(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "peelnet", "run", str(NETWORKS / "array120.toml"),
            "--t-end", "20", "--set", "run.save.count=2001", "--set", "run.dt_max=1e-4",
+           "--set", "run.event_saves=false",           # the saves: exactly the grid
            "--out", str(out), "--no-plot"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=ROOT)

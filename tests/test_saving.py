@@ -95,3 +95,23 @@ def test_no_extra_saves_when_the_memory_limit_would_not_hold_them():
     assert hi > lo
     res = pn.simulate(net, 0.6, cells=24, initial="steady", memory_limit=0.5 * (lo + hi))
     assert res.t.size == 101 and len(res.events) >= 2
+
+
+def test_scene_count_grid_is_refined_unless_the_scene_says_not():
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "networks" / "ring_valve.toml"
+    sc = pn.load_scene(path)
+    assert sc.run["save"]["count"] == 201
+    res = pn.simulate(sc)
+    assert len(res.events) >= 1 and res.t.size > 201
+    assert np.all(np.isin(np.linspace(0, sc.run["t_end"], 201), res.t))
+    off = pn.simulate(pn.load_scene(path, overrides={"run.event_saves": False}))
+    assert off.t.size == 201
+    assert pn.simulate(sc, event_saves=False).t.size == 201
+    # an explicit list of times is refined only when asked
+    times = list(np.linspace(0, 1.2, 13))
+    kept = pn.simulate(sc.network, 1.2, cells=16, save_at=times)
+    assert kept.t.size == 13 and len(kept.events) >= 1
+    more = pn.simulate(sc.network, 1.2, cells=16, save_at=times, event_saves=True)
+    assert more.t.size > 13

@@ -6,17 +6,9 @@ import pytest
 import peelnet as pn
 from peelnet.saving import EVENT_REFINE, EVENT_WINDOW, MAX_EXTRA, fine_times
 
-CH = dict(radius=0.25e-3, compliance=2.11e-12)
+from test_valves import CH as _CH, ring      # the valve tests' ring valve
 
-
-def ring(control):
-    net = pn.Network()
-    net.add_inlet("in", pressure=30e3)
-    net.add_outlet("out")
-    net.add_inlet("ctl", pressure=control)
-    net.add_channel("c", "in", "out", length=20e-3, **CH)
-    net.add_valve("v", channel="c", span=(0.4, 0.6), control="ctl", coupling=0.3)
-    return net
+CH = {k: v for k, v in _CH.items() if k != "length"}
 
 
 @pytest.fixture(scope="module")

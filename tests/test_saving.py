@@ -60,18 +60,16 @@ def test_explicit_saves_are_kept_as_given():
 
 
 def test_extra_saves_are_capped_and_written_to_the_file(tmp_path):
-    """A valve chattering at its closing threshold (hundreds of events) keeps at most
-    MAX_EXTRA extra saves per grid save; the HDF5 file holds the same times."""
+    """Sixty sealed channels whose fronts arrive within a few grid intervals (sixty
+    events) keep at most MAX_EXTRA extra saves per grid save; the HDF5 file holds the
+    same times."""
     net = pn.Network()
     net.add_inlet("in", pressure=30e3)
-    net.add_inlet("ctl", pressure=pn.Step(0.005, 200e3))
-    net.add_junction("j")
-    net.add_outlet("out")
-    net.add_channel("c1", "in", "j", length=5e-3, **CH)
-    net.add_channel("c2", "j", "out", length=5e-3, **CH)
-    net.add_valve("v1", channel="c2", span=(0.4, 0.6), control="ctl", coupling=0.3)
-    res = pn.simulate(net, 0.03, cells=16, out=tmp_path / "r.h5")
-    assert len(res.events) > 50
+    for k in range(60):
+        net.add_junction(f"e{k}")
+        net.add_channel(f"c{k}", "in", f"e{k}", length=1e-3 + 2e-3 * k / 59, **CH)
+    res = pn.simulate(net, 5e-3, cells=8, out=tmp_path / "r.h5")
+    assert len(res.events.where(kind="front_reached")) > 50
     assert 101 < res.t.size <= 101 * (1 + MAX_EXTRA)
     back = pn.load(tmp_path / "r.h5")
     np.testing.assert_array_equal(back.t, res.t)

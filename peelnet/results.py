@@ -314,9 +314,12 @@ class Result:
         return self.bvol[:, b.index(node)]
 
     def boundary_flow(self, node: str) -> np.ndarray:
-        """Flow into the network through boundary ``node`` at the saved times (m^3/s):
-        the flows of its edges, counted positive into the network; the time derivative
-        of :meth:`boundary_volume`."""
+        """Flow into the network through boundary ``node`` at the saved times (m^3/s),
+        positive into the network: the time derivative of :meth:`boundary_volume` (of
+        the stepper's polynomial that the saved volumes come from). Where there is none
+        (the start, the last reached state, files of older versions) the flows of its
+        edges, from the saved pressures, which near a wet inlet carry the pressures'
+        error over a half cell (tens of per cent at rtol 1e-4, see :meth:`flow`)."""
         b = self.meta["boundaries"]
         if node not in b:
             raise NetworkError(f"{node!r} is not a boundary node (boundaries: {', '.join(b)})")
@@ -326,6 +329,10 @@ class Result:
                 q += self.flow(e, "start")
             if d["v"] == node:
                 q -= self.flow(e, "end")
+        dbdt = self.series.get("boundary/flow") if self.series else None
+        if dbdt is not None and dbdt.shape[0] == q.size:
+            col = dbdt[:, b.index(node)]
+            q = np.where(np.isfinite(col), col, q)
         return q
 
     @property
@@ -479,6 +486,7 @@ class Recorder:
         self.valve_c = []
         self.n_valves = len(meta.get("valves", {}))
         self.series_shapes = {f"beam/{k}": (len(v["x"]),) for k, v in meta.get("beams", {}).items()}
+        self.series_shapes["boundary/flow"] = (len(meta["boundaries"]),)
         self.series = {k: [] for k in self.series_shapes}
         self.path = path
         self._h5 = None
@@ -520,9 +528,10 @@ class Recorder:
 
     def append(self, t, p, a, node_p, edge_q, bvol, vol, valves=None, series=None):
         valves = np.zeros((self.n_valves, 3)) if valves is None else np.asarray(valves, float)
-        series = series or {}
+        series = {k: np.array(series[k], dtype=float) if series and k in series else
+                  np.full(shape, np.nan) for k, shape in self.series_shapes.items()}
         for k in self.series_shapes:
-            self.series[k].append(np.array(series[k], dtype=float))
+            self.series[k].append(series[k])
         self.valve_c.append(valves)
         self.t.append(float(t))
         if self.store_fields:

@@ -120,7 +120,7 @@ Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir"
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
 #: interpolated outputs: all requested times, and a buffer of rows (time, pressures,
 #: booked volumes, boundary volumes) drained by the driver
-Out = namedtuple("Out", ["times", "T", "Y", "V", "B"])
+Out = namedtuple("Out", ["times", "T", "Y", "V", "B", "Q"])
 Mon = namedtuple("Mon", ["ch_off", "z_end", "w_first", "w_last", "cell_z", "k_s", "k_e",
                          "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
                          # valves: centre cell, control slot, squeeze, law constants, floor,
@@ -152,7 +152,7 @@ def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
     n_buf = int(max(1, min(256, budget_floats // max(row, 1), len(times) or 1)))
     return Out(times=np.ascontiguousarray(times, dtype=float), T=np.zeros(n_buf),
                Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_cells)),
-               B=np.zeros((n_buf, n_bnd)))
+               B=np.zeros((n_buf, n_bnd)), Q=np.zeros((n_buf, n_bnd)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -1177,6 +1177,32 @@ def _project_cells(K, A, Wk, n_p):
 
 
 @jit
+def _boundary_flows(Tn, Bh, m, tau, q):
+    """Boundary flows at ``tau``: the time derivative of the polynomial through the
+    boundary volumes ``Bh[0..m]`` at ``Tn[0..m]`` (the one the saved boundary volumes
+    come from, so they integrate to those exactly); NaN without a polynomial
+    (``m = 0``). A flow computed from saved pressures differs from the stepper's by
+    the pressures' error over a half cell: at a wet inlet of a thin-gap channel that is
+    tens of per cent at rtol 1e-4 with variable-order BDF."""
+    for b in range(q.size):
+        q[b] = np.nan if m == 0 else 0.0
+    if m == 0:
+        return
+    for j in range(m + 1):
+        d = 0.0
+        for k in range(m + 1):
+            if k == j:
+                continue
+            w = 1.0 / (Tn[j] - Tn[k])
+            for i in range(m + 1):
+                if i != j and i != k:
+                    w *= (tau - Tn[i]) / (Tn[j] - Tn[i])
+            d += w
+        for b in range(q.size):
+            q[b] += d * Bh[j, b]
+
+
+@jit
 def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
     """Interpolate the requested output times up to the current time from the BDF
     polynomial of the last step (pressures, booked volumes and boundary volumes with the
@@ -1227,6 +1253,7 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
             for j in range(m + 1):
                 acc += lw[j] * Bh[j, b]
             O.B[r, b] = acc
+        _boundary_flows(Tn, Bh, m, tau, O.Q[r])
         n_p = Y.shape[1]
         if exact < 0:
             for i in range(K.n_cells):

@@ -268,6 +268,7 @@ class Stepper:
         self.events_raw: list = []
         self.jumps_located: list = []
         self._out_next = 0
+        self.output_flows = np.full(self.out.B.shape[1], np.nan)
 
     # -- schedules ----------------------------------------------------------------------
     def _rebuild_sched(self):
@@ -464,7 +465,9 @@ class Stepper:
         ``on_budget(stepper)`` is called every ``steps_per_call`` steps (progress bars,
         wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
         ``on_output(t, y, V, B)`` receives each interpolated output (time, pressures,
-        booked cell volumes, boundary volumes), in time order.
+        booked cell volumes, boundary volumes), in time order; meanwhile
+        ``self.output_flows`` holds that output's boundary flows (the time derivative of
+        the boundary volumes' interpolant, m^3/s; NaN where there is none).
         """
         while True:
             t0 = _time.perf_counter()
@@ -500,6 +503,7 @@ class Stepper:
             while self._out_next < n:
                 r = self._out_next
                 self._out_next += 1
+                self.output_flows = O.Q[r]
                 on_output(float(O.T[r]), O.Y[r], O.V[r], O.B[r])
         self._out_next = 0
         self.ist[IST.OUT_N] = 0
@@ -821,9 +825,16 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         # a state saved at a jump is the one just before it: boundary values from the
         # left (the start is the consistent state after its jump: from the right)
         p, a, nodep, q, valves = snap(stp.pressures_ext(y, t, from_left=from_left))
-        if series is None and beams is not None:
-            series = beams.snapshot()
+        if series is None:
+            # a state that is not an interpolated output (the start, the reached
+            # state): its boundary flows come from the edge flows (NaN here)
+            series = _series(np.full(B.size, np.nan))
         rec.append(t, p, a, nodep, q, B.copy(), float(V.sum()), valves, series)
+
+    def _series(flows):
+        series = beams.snapshot() if beams is not None else {}
+        series["boundary/flow"] = np.array(flows, dtype=float)
+        return series
 
     saver = None
     if fine.size:
@@ -838,9 +849,9 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
             beams.advance(t, stp.pressures_ext(y, t))
         if saver is not None:
             if saver.wants(t):
-                saver.on_output(t, y, V, B, beams.snapshot() if beams is not None else None)
+                saver.on_output(t, y, V, B, _series(stp.output_flows))
         elif t in save_set:
-            record(t, y, V, B)
+            record(t, y, V, B, series=_series(stp.output_flows))
 
     def saves_done():
         if saver is not None:

@@ -3,12 +3,15 @@ one SI-prefixed unit convention with sensible significant figures."""
 
 import csv
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import peelnet as pn
 from peelnet.units import axis_unit, format_si, si_prefix
+
+ROOT = Path(__file__).resolve().parent.parent
 
 CH = dict(radius=0.25e-3, compliance=2.11e-12)
 
@@ -197,6 +200,24 @@ def test_boundary_flow_is_the_rate_of_boundary_volume(fill):
         fill.boundary_flow("j")
     assert fill.boundary_flow("out")[-1] == pytest.approx(-fill.boundary_flow("in")[-1],
                                                            rel=1e-6)
+
+
+def test_boundary_flow_is_the_derivative_of_the_saved_boundary_volume(tmp_path):
+    """Saved boundary flows are the time derivative of the polynomial the saved boundary
+    volumes come from, not the inlet face flux of the saved pressures: on the paper's
+    channel, against the centred difference of the boundary volume on a 1 ms grid, the
+    face flux is off by 77% / 0.36% at rtol 1e-4 / 1e-6 (variable-order BDF), the
+    derivative by 14% / 0.06% (bound at rtol 1e-6: 3x). The start has no polynomial: the
+    edge flows stand in. The file keeps them."""
+    net = pn.load_scene(ROOT / "networks" / "single_channel.toml").network
+    res = pn.simulate(net, 0.2, cells=64, rtol=1e-6, save_at=np.linspace(0, 0.2, 201),
+                      event_saves=False, out=tmp_path / "r.h5")
+    t, q = res.t, res.boundary_flow("in")
+    ref = np.gradient(res.boundary_volume("in"), t)
+    i = (t > 0.06) & (t < 0.14)
+    assert np.max(np.abs(q[i] / ref[i] - 1)) < 2e-3
+    assert np.all(np.isfinite(q)) and q[0] == res.flow("c1", "start")[0]
+    np.testing.assert_array_equal(pn.load(tmp_path / "r.h5").boundary_flow("in"), q)
 
 
 def test_run_prints_the_final_table_and_writes_events(tmp_path, capsys):

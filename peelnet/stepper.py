@@ -1240,9 +1240,16 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
         O.T[r] = tau
         for i in range(Y.shape[1]):
             acc = 0.0
+            lo = Y[0, i]
+            hi = Y[0, i]
             for j in range(m + 1):
                 acc += lw[j] * Y[j, i]
-            O.Y[r, i] = acc
+                lo = min(lo, Y[j, i])
+                hi = max(hi, Y[j, i])
+            # within the range of the values it interpolates: a polynomial of degree up
+            # to 5 through the Newton pressures of a stiff cell (rtol-sized scatter)
+            # overshot it by 50x (a 1 um channel's cells 0.85% above its inlet)
+            O.Y[r, i] = min(max(acc, lo), hi)
         for i in range(Vh.shape[1]):
             acc = 0.0
             for j in range(m + 1):

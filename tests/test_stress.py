@@ -91,9 +91,11 @@ def test_mixed_scales_short():
                              dict(dmp=(0.0, 30e3)))
     assert out["outcome"] == "ok" and out["mass_balance"] < 1e-9
     # the junction between the two stays inside its neighbours' range (it used to be
-    # pushed tens of kPa out with a residual of 1e-29 m^3); the stiff 5e-8 m cells
-    # overshoot by 4.7e-6 of the span at rtol 1e-4 (bound: 2x that)
-    assert out["dmp_violation"] < 1e-5
+    # pushed tens of kPa out with a residual of 1e-29 m^3); the stiff 5e-8 m cells, whose
+    # saved pressures overshot by 4.7e-6 of the span (8.5e-3 on the 1 s variant of
+    # benchmarks/stress.py) while a degree-5 polynomial interpolated their scattered
+    # Newton pressures, stay in range to round-off (measured 1e-20)
+    assert out["dmp_violation"] < 1e-12
     assert 0.0 <= res.node_pressure("j").min() and res.node_pressure("j").max() <= 30e3
 
 

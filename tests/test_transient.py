@@ -48,7 +48,11 @@ def test_mass_balance_exact(method):
                                atol=1e-9 * res.volume().max())
     # the pump delivered its ramp: int_0^0.1 Q = 5e-10 * (0.025 + 0.05)
     assert res.boundary_volume("pump")[-1] == pytest.approx(5e-10 * 0.075, rel=1e-3)
-    assert res.stats["mass_balance_error"] == res.mass_balance_error()
+    # the reported statistic is that defect, computed here from the saved arrays alone
+    defect = np.abs(res.vol - res.vol[0] - res.bvol.sum(axis=1)).max()
+    scale = max(res.vol.max(), np.abs(res.bvol).max())
+    assert res.stats["mass_balance_error"] == pytest.approx(defect / scale, rel=1e-12,
+                                                            abs=1e-300)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -87,7 +91,9 @@ def test_discrete_maximum_principle():
     for method in ("bdf2", "bdf"):
         res2 = pn.simulate(net, 0.5, cells=12, method=method, save_at=np.linspace(0, 0.5, 51))
         over = max(-res2.p_cells.min(), res2.p_cells.max() - pmax) / pmax
-        assert over < 1e-2    # measured: 2e-20 (BDF2), 9e-17 (BDF) here
+        # measured: 1.8e-20 (BDF2), 1.0e-14 (BDF) of the scale here; the stress scenes'
+        # bound for BDF is 1e-2 rtol (their worst, a ramp's kink, is 2.5e-3 rtol)
+        assert over < 1e-2 * 1e-4
 
 
 def test_area_never_negative_under_suction():

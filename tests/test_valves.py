@@ -130,7 +130,10 @@ def test_ring_valve_sweep_monotone_to_leak_floor():
 def test_leak_grows_with_leak_gap():
     a = pn.steady(ring(3e5, leak_gap=20e-9)).flow("c")
     b = pn.steady(ring(3e5, leak_gap=80e-9)).flow("c")
-    assert b / a == pytest.approx(64, rel=0.3)       # plane-Poiseuille: q ~ h^3
+    # plane Poiseuille through the leak gap: q ~ h^3, so 4x the gap passes 64x. Measured
+    # 63.83 / 64.02 / 64.24 / 64.42 at 32 / 64 / 128 / 256 cells (the footprint's edge,
+    # resolved by the cells, adds or removes a little open length); bound 1%
+    assert b / a == pytest.approx(64, rel=1e-2)
 
 
 def test_static_closing_pressure_matches_closed_form():

@@ -94,3 +94,81 @@ radius = "1 mm"
 [run]
 t_end = "0.1 s"
 """
+
+
+# ---------------------------------------------------------------------------------------
+# regular topologies (tests and benchmarks/topology_scaling.py)
+# ---------------------------------------------------------------------------------------
+CHANNEL = dict(length=20e-3, radius=0.25e-3, compliance=2.11e-12)
+
+
+def ladder_array(n: int, pressure=30e3, **channel_kw):
+    """The 120-channel array's topology with ``n`` channels: an inlet manifold chain
+    ``a0..a{n-1}`` fed at one end, an outlet chain ``b0..b{n-1}`` drained at the other,
+    channel ``c{i}`` from ``a{i}`` to ``b{i}`` (``n`` channels, ``2 n`` manifolds)."""
+    kw = dict(CHANNEL, **channel_kw)
+    net = pn.Network()
+    net.add_inlet("in", pressure=pressure)
+    net.add_outlet("out")
+    for i in range(n):
+        net.add_junction(f"a{i}")
+        net.add_junction(f"b{i}")
+    net.add_manifold("mi0", "in", "a0", length=1e-3, radius=1e-3)
+    net.add_manifold(f"mo{n - 1}", f"b{n - 1}", "out", length=1e-3, radius=1e-3)
+    for i in range(n):
+        net.add_channel(f"c{i}", f"a{i}", f"b{i}", **kw)
+        if i:
+            net.add_manifold(f"mi{i}", f"a{i - 1}", f"a{i}", length=1e-3, radius=1e-3)
+        if i < n - 1:
+            net.add_manifold(f"mo{i}", f"b{i}", f"b{i + 1}", length=1e-3, radius=1e-3)
+    return net
+
+
+def square_lattice(k: int, pressure=30e3, **channel_kw):
+    """A ``k x k`` grid of junctions joined by peeling channels along the grid lines, fed
+    by a channel from the inlet at one corner and drained by one to the outlet at the
+    opposite corner (``2 k (k - 1) + 2`` channels)."""
+    kw = dict(CHANNEL, **channel_kw)
+    net = pn.Network()
+    net.add_inlet("in", pressure=pressure)
+    net.add_outlet("out")
+    for i in range(k):
+        for j in range(k):
+            net.add_junction(f"n{i}_{j}")
+    for i in range(k):
+        for j in range(k):
+            if i + 1 < k:
+                net.add_channel(f"v{i}_{j}", f"n{i}_{j}", f"n{i + 1}_{j}", **kw)
+            if j + 1 < k:
+                net.add_channel(f"h{i}_{j}", f"n{i}_{j}", f"n{i}_{j + 1}", **kw)
+    net.add_channel("cin", "in", "n0_0", **kw)
+    net.add_channel("cout", f"n{k - 1}_{k - 1}", "out", **kw)
+    return net
+
+
+def binary_tree(depth: int, pressure=30e3, leaves="outlet", **channel_kw):
+    """A channel from the inlet to the root junction, then a binary tree of channels
+    ``depth - 1`` levels deep (``2^depth - 1`` channels). ``leaves``: ``"outlet"`` (each
+    leaf drains to gauge 0) or ``"sealed"`` (dead ends)."""
+    kw = dict(CHANNEL, **channel_kw)
+    net = pn.Network()
+    net.add_inlet("in", pressure=pressure)
+    level = ["t0"]
+    net.add_junction("t0")
+    net.add_channel("e0", "in", "t0", **kw)
+    count = 1
+    for d in range(1, depth):
+        nxt = []
+        last = d == depth - 1
+        for parent in level:
+            for s in (0, 1):
+                name = f"{parent}{s}"
+                if last and leaves == "outlet":
+                    net.add_outlet(name)
+                else:
+                    net.add_junction(name)
+                net.add_channel(f"e{count}", parent, name, **kw)
+                count += 1
+                nxt.append(name)
+        level = nxt
+    return net

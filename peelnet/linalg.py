@@ -25,9 +25,10 @@ multiplier exceeds one; the columns that are not dominant (valve control nodes) 
 ordered last. Every multiplier is still checked (``|l_ik| <= 1 / PIVOT_TOL``) and every
 pivot must be finite and non-zero: when one fails the node system is refactored as a
 band matrix with partial pivoting (the fallback, counted in ``LinWork.nfb``), or, when
-the plan holds no band storage (it is only allocated where it is small, or where valves
-or clusters could need it), :func:`factor` returns ``NEED_PIVOTING``. Numbers are never
-returned from an unchecked factorisation.
+the plan holds no band storage (it is allocated where valves or floating clusters
+could need it: a cluster's root row, its net exchange, can have a zero diagonal),
+:func:`factor` returns ``NEED_PIVOTING``. Numbers are never returned from an unchecked
+factorisation.
 
 **Band node solve (``method="band"``, and the fallback).** ``S`` after a reverse
 Cuthill-McKee order, LU with partial pivoting: ``O(n bw^2)``. The bandwidth of a
@@ -91,10 +92,6 @@ NODE_SOLVER = "sparse"
 #: refused (UMFPACK and MA48 use 0.001-0.1 for their threshold pivoting).
 PIVOT_TOL = 1e-2
 
-#: Band storage (entries) allocated for the fallback without asking: below this, or
-#: below four times the sparse factor.
-BAND_FALLBACK_ENTRIES = 1 << 22
-
 Plan = namedtuple("Plan", [
     "n_cells", "n_nodes", "ch_off", "cell_ch",
     "pos_d", "pos_l", "pos_u",                  # tridiagonal entries per cell
@@ -153,10 +150,11 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
     ``method``: ``"sparse"`` (fill-reducing order, sparse LU with checked diagonal
     pivots) or ``"band"`` (RCM band LU with partial pivoting); default
     :data:`NODE_SOLVER`. ``fallback`` (sparse only): allocate the band storage that a
-    failed pivot check falls back to -- ``True``, ``False``, or ``"auto"``: when it holds
-    fewer than :data:`BAND_FALLBACK_ENTRIES` entries or four times the sparse factor's,
-    and the network has valve controls or floating clusters (without them every pivot
-    is dominant).
+    failed pivot check falls back to -- ``True``, ``False``, or ``"auto"``: when the
+    network has valve controls or floating clusters (the band solver's storage, as
+    before). Without them every column of S is diagonally dominant, no multiplier
+    exceeds one, and a failed check means a singular system: the storage, which grows
+    like ``n bw`` (a lattice's side, a tree's widest level), is not allocated.
     """
     method = NODE_SOLVER if method is None else method
     if method not in ("sparse", "band"):
@@ -326,10 +324,8 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
             cf_pos[k, q] = lu_index(x[k], y[k])
     fb = 0
     if method == "sparse" and n_nodes:
-        band = n_nodes * (2 * kl + ku + 1)
-        small = band <= max(BAND_FALLBACK_ENTRIES, 4 * lu_col.size)
-        fb = int(fallback is True or (fallback == "auto" and small and
-                                      (len(late) > 0 or len(clusters) > 0)))
+        fb = int(fallback is True or (fallback == "auto" and (len(late) > 0 or
+                                                              len(clusters) > 0)))
     roots = set(int(r) for r in cl_root)
     assert all(int(i in roots) == ri for i, ri in zip(cf_i, cf_ri))
     return Plan(n_cells=n_cells, n_nodes=n_nodes, ch_off=np.asarray(cell_offset, np.int64),

@@ -214,8 +214,9 @@ def test_floating_manifold_cluster_is_found():
     assert K.face_clu.sum() == 2 * 3          # the manifolds inside the two clusters
 
 
+@pytest.mark.parametrize("method", ["sparse", "band"])
 @pytest.mark.parametrize("active", ["wet", "dry"])
-def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active):
+def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active, method):
     """A floating cluster tied to the rest by dry channels (conductance ~1e-19 of a
     manifold): the solution of the linear system, computed exactly (mpmath, 60 digits)
     from the unrounded parts, is matched component by component to ~1e-15; assembling
@@ -245,9 +246,10 @@ def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active):
     assemble_step(K, act, P, np.zeros(0), True, hb, hb, V0 * 0.999, R, Jd,
                   np.zeros(K.n_cells), np.zeros(system.n_bnd), z.copy(), z.copy(), z.copy(),
                   z.copy())
-    plan = linalg.make_plan_for(system)
+    plan = linalg.make_plan_for(system, method=method)
     work = linalg.make_work(plan)
     assert linalg.factor(plan, work, Jd, act, hb) == 0
+    assert work.nfb[0] == 0                  # the sparse factor needed no fallback
     x = np.zeros(system.n_p)
     linalg.solve(plan, work, Jd, -R, x, act)
 

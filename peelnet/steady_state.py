@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import trapezoid
-from scipy.sparse.linalg import spsolve
 
 from ._jit import jit
 from .errors import NetworkError, SolverError
@@ -160,8 +159,20 @@ class _Edges:
         self.mf = np.array([k for k in range(len(self.names)) if kinds[k] == "manifold"],
                            dtype=np.int64)
         self.col = [k for k, e in enumerate(self.names) if e in self.columns]
-        laws = [net.law(self.names[k]) for k in self.ch]
-        c = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
+        # one law object per distinct parameter set (a network of 10^4 equal channels
+        # has one): building and evaluating a law in Python costs ~0.1 ms
+        made: dict = {}
+        laws, consts = [], []
+        for k in self.ch:
+            d = net.edge(self.names[k])
+            key = (d["radius"], d["compliance"], d["prewet"], d["contact_gap"],
+                   d.get("law", "full"))
+            if key not in made:
+                law = net.law(self.names[k])
+                made[key] = (law, law.constants())
+            laws.append(made[key][0])
+            consts.append(made[key][1])
+        c = np.array(consts, dtype=float).reshape(len(laws), 8)
         self.lc = [c[:, j].copy() for j in range(6)]
         self.thin = c[:, 7].astype(np.bool_)
         self.L = np.array([net.edge(self.names[k])["length"] for k in self.ch], dtype=float)
@@ -176,7 +187,13 @@ class _Edges:
         """Secant conductance of every edge over [0, ref] (m^3/(Pa s))."""
         g = np.empty(len(self.names))
         g[self.mf] = self.cond
-        for k in list(self.ch) + self.col:
+        if self.ch.size:                     # compiled: (Phi(ref) - Phi(0)) / (ref L)
+            q, a, b, sc = (np.empty(self.ch.size) for _ in range(4))
+            U0, alpha, Uc, Jc, Ic, kc = self.lc
+            _channel_fluxes(np.full(self.ch.size, float(ref)), np.zeros(self.ch.size),
+                            U0, alpha, Uc, Jc, Ic, kc, self.thin, self.L, q, a, b, sc)
+            g[self.ch] = q / ref
+        for k in self.col:
             e = self.names[k]
             law = self.columns[e].law if e in self.columns else self.laws_all[e]
             ph = law.potential(np.array([0.0, ref]))
@@ -370,6 +387,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     m = float(ev_["err"].max(initial=0.0))
     it = 0
     stalled = 0
+    lam_prev = 1.0
     while nf and m > tol:
         if it >= max_iter:
             worst = nodes[free[int(np.argmax(ev_["err"]))]]
@@ -379,8 +397,14 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
         dp = solve_step(ev_, None)
         w = 1.0 / ev_["mag"][free]
         f0 = float(np.sum((ev_["r"][free] * w) ** 2))
+        # full step first; then on from 8 times the last accepted step (from a far
+        # start the accepted step grows ~4x per iteration: 2^-39, 2^-36, 2^-34, ... on a
+        # 2^14-channel tree, and halving down from 1 each time cost up to 40 residual
+        # evaluations per iteration; the accepted steps are the same)
         lam = 1.0
-        for _ in range(60):
+        for trial in range(60):
+            if trial == 1 and 8.0 * lam_prev < 0.5:
+                lam = 8.0 * lam_prev
             p_t = p.copy()
             p_t[free] = np.clip(p[free] + lam * dp, p_lo, p_hi)
             ev_t = evaluate(p_t)
@@ -399,6 +423,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
                               f"(relative imbalance {m:.2e}, worst at node {worst!r})",
                               worst=worst, residual=m)
         stalled = stalled + 1 if mt >= 0.5 * m else 0
+        lam_prev = lam
         p, ev_, m = p_t, ev_t, mt
         it += 1
         if stalled >= 3 and m < 1e-8:
@@ -474,10 +499,22 @@ def _secant_solve(E, p, fixed, free, pos, inj, gsec):
 
 
 def _linsolve(A, b):
-    """Solve a small sparse system (dense LAPACK below 300 unknowns)."""
-    if A.shape[0] <= 300:
-        try:
-            return np.linalg.solve(A.toarray(), b)
-        except np.linalg.LinAlgError:
-            return np.full(b.shape, np.nan)
-    return spsolve(A.tocsc(), b)
+    """Solve the sparse node system with SuperLU in a minimum-degree order of
+    ``A + A^T`` (the pattern is symmetric but for valve controls), whatever its size,
+    with one step of iterative refinement (on a 5041-node lattice the plain solve left
+    node imbalances of 2e-13 of the flow, above the default ``tol``).
+
+    (Dense LAPACK below 300 unknowns, as before, cost 0.15 ms per solve in one thread
+    but up to 70 ms with OpenBLAS threads on a loaded 2-core machine: a 255-channel tree
+    took 1.9 s. The sparse solve of such a system takes ~0.1 ms.) A singular matrix
+    gives a nan vector (the caller reports it).
+    """
+    from scipy.sparse.linalg import splu
+
+    A = A.tocsc()
+    try:
+        lu = splu(A, permc_spec="MMD_AT_PLUS_A")
+    except RuntimeError:                     # "Factor is exactly singular"
+        return np.full(b.shape, np.nan)
+    x = lu.solve(b)
+    return x + lu.solve(b - A @ x)

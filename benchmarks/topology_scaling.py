@@ -1,0 +1,283 @@
+"""Any topology at scale: the node solve on ladder arrays, square lattices and binary
+trees from 10^2 to 3 x 10^4 channels, old (band) against new (sparse) side by side.
+
+Every point: fill from dry at 30 kPa to ``--t-end`` (0.05 s) at rtol 1e-3, 8 and 32
+cells per channel, active set off (every cell in every Newton iteration), in its own
+process (a fresh heap; the numba cache warm): wall time, solve time, steps, Newton
+iterations, ns per cell per Newton iteration (``solve_time / (cells * iterations)``),
+factorisations, traced peak memory of the run (tracemalloc: the arrays allocated from
+Python -- the system, plan, work, results), peak RSS, the plan time and the node factor's
+size (``peelnet.linalg.factor_stats``); and the steady solve (median of 3 after one
+warm-up) on the same network. The two node solvers of a point run one after the other
+(same load); the band solver is skipped where its storage exceeds ``--band-cap``
+entries (a tree's band holds its widest level: ~n^2/4). A plain microbenchmark also
+factors the same Schur complement with SuperLU (scipy ``splu``, its own MMD order) to
+compare a well-kept sparse library with the compiled factor.
+
+Networks: ``tests/netgen.py`` (``ladder_array``, ``square_lattice``, ``binary_tree``
+with outlet leaves); channel 20 mm, r 0.25 mm, a 2.11 mm^2/MPa, water.
+
+    python benchmarks/topology_scaling.py                  # everything (~40 min)
+    python benchmarks/topology_scaling.py --quick          # 10^2-10^3 only
+    python benchmarks/topology_scaling.py --plot-only
+
+Writes ``benchmarks/results/topology_scaling.json`` and ``topology_scaling.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent / "tests"))
+
+import peelnet as pn  # noqa: E402
+from peelnet import linalg  # noqa: E402
+
+from _common import RESULTS, footer, write  # noqa: E402
+from netgen import binary_tree, ladder_array, square_lattice  # noqa: E402
+
+#: topology -> (builder, size parameters giving ~10^2, 10^3, 10^4, 3 x 10^4 channels)
+TOPOLOGIES = {
+    "ladder": (ladder_array, [128, 1024, 10000, 30000]),
+    "lattice": (square_lattice, [8, 23, 71, 123]),
+    "tree": (binary_tree, [7, 10, 13, 14, 15]),
+}
+
+
+def build(topo, size):
+    return TOPOLOGIES[topo][0](size)
+
+
+def one(topo, size, cells, method, t_end, steady):
+    """One point, in this process; prints one JSON line."""
+    pn.simulate(ladder_array(2), 1e-3, cells=4)                  # kernels loaded
+    linalg.NODE_SOLVER = method
+    net = build(topo, size)
+    from peelnet.discretise import discretise
+
+    t0 = time.perf_counter()
+    sysm = discretise(net, cells)
+    t_disc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    plan = linalg.make_plan_for(sysm)
+    t_plan = time.perf_counter() - t0
+    fst = linalg.factor_stats(plan)
+    del sysm, plan
+    tracemalloc.start()
+    res = pn.simulate(net, t_end, cells=cells, rtol=1e-3, save_at=[0.0, t_end],
+                      fields=False, active_set=False)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    st = res.stats
+    out = dict(topology=topo, size=size, channels=len(net.channels), cells_per_channel=cells,
+               method=method, wall=st["wall_time"], solve=st["solve_time"],
+               setup=st.get("setup_time", 0.0), steps=st["steps"],
+               newton=st["newton_iterations"], cells=st["cells"],
+               factorisations=st.get("factorisations", st.get("jacobians")),
+               ns_per_cell_iter=1e9 * st["solve_time"] / (st["cells"] *
+                                                           st["newton_iterations"]),
+               traced_peak_MB=peak / 2**20, discretise_s=t_disc, plan_s=t_plan,
+               factor=fst, mass_balance=st.get("mass_balance_error"),
+               volume=float(res.volume()[-1]),
+               peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    if steady:
+        tol = 1e-13
+        try:
+            pn.steady(net)
+        except pn.SolverError as e:                 # recorded; timed at the next tol
+            out["steady_error"] = str(e)[:200]
+            tol = 1e-12
+            pn.steady(net, tol=tol)
+        ts = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            sol = pn.steady(net, tol=tol)
+            ts.append(time.perf_counter() - t0)
+        out["steady_s"] = statistics.median(ts)
+        out["steady_iterations"] = sol.iterations
+        out["steady_tol"] = tol
+        out["splu"] = splu_compare(net, cells)
+    print(json.dumps(out, default=float))
+
+
+def splu_compare(net, cells):
+    """Factor + solve of one Schur complement: compiled sparse LU against SuperLU."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    from peelnet.discretise import discretise
+    from peelnet.kernels import assemble
+
+    sysm = discretise(net, cells)
+    K = sysm.kern
+    y = np.full(sysm.n_p, 2e4)
+    P = np.concatenate([y, sysm.bc_pressures(0.0)])
+    o = [np.zeros(sysm.n_p), np.zeros(sysm.nnz), np.zeros(K.n_cells), np.zeros(sysm.nnz),
+         np.zeros(sysm.n_bnd)]
+    assemble(K, P, sysm.bc_flows(0.0), True, *o, *[np.zeros(K.n_cells) for _ in range(3)])
+    Jd = o[3] - 1e-3 * o[1]
+    plan = linalg.make_plan_for(sysm, method="sparse")
+    W = linalg.make_work(plan)
+    act = linalg.full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
+    linalg._channels(plan, W, Jd, act)
+    linalg._schur_values(plan, W, Jd, act)
+    S = sp.csc_matrix((W.sv.copy(), (plan.s_row, plan.s_col)),
+                      shape=(plan.n_nodes, plan.n_nodes))
+    b = np.ones(plan.n_nodes)
+
+    def ours():
+        linalg._sparse_values(plan, W, 1e-3)
+        linalg._sparse_lu(plan.lu_ptr, plan.lu_col, plan.lu_diag, W.lu, W.wv, plan.piv_tol)
+        x = b.copy()
+        linalg._sparse_solve(plan.lu_ptr, plan.lu_col, plan.lu_diag, W.lu, x)
+
+    def superlu():
+        splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+             options=dict(SymmetricMode=True)).solve(b)
+
+    out = {}
+    for name, fn in (("compiled_us", ours), ("superlu_us", superlu)):
+        fn()
+        n_rep = 1 + int(2e-2 / max(_t(fn), 1e-6))
+        out[name] = 1e6 * statistics.median(_t(fn) for _ in range(min(n_rep, 200)))
+    return out
+
+
+def _t(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def run_all(args):
+    path = RESULTS / "topology_scaling.json"
+    rows = json.loads(path.read_text())["rows"] if (path.exists() and args.resume) else []
+    done = {(r["topology"], r["size"], r["cells_per_channel"], r["method"]) for r in rows}
+    for topo, (builder, sizes) in TOPOLOGIES.items():
+        for size in sizes[:2] if args.quick else sizes:
+            for cells in args.cells:
+                for method in ("sparse", "band"):
+                    key = (topo, size, cells, method)
+                    if key in done:
+                        continue
+                    if method == "band" and band_entries(topo, size) > args.band_cap:
+                        rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
+                                         method=method, skipped=f"band storage above "
+                                         f"{args.band_cap:.0e} entries"))
+                        continue
+                    cmd = [sys.executable, __file__, "--one", topo, str(size), str(cells),
+                           method, "--t-end", str(args.t_end)]
+                    if cells == args.cells[0]:
+                        cmd.append("--steady")
+                    t0 = time.perf_counter()
+                    o = subprocess.run(cmd, capture_output=True, text=True,
+                                       timeout=args.timeout)
+                    if o.returncode:
+                        rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
+                                         method=method, error=o.stderr[-800:]))
+                        print(f"{topo} {size} {cells} {method}: FAILED\n{o.stderr[-800:]}",
+                              flush=True)
+                    else:
+                        r = json.loads(o.stdout.strip().splitlines()[-1])
+                        rows.append(r)
+                        print(f"{topo:7s} {r['channels']:6d} ch x {cells:2d} {method:6s}: "
+                              f"wall {r['wall']:7.2f} s solve {r['solve']:7.2f} s steps "
+                              f"{r['steps']:4d} newton {r['newton']:4d} -> "
+                              f"{r['ns_per_cell_iter']:6.0f} ns/cell/it, traced "
+                              f"{r['traced_peak_MB']:7.1f} MB, plan {r['plan_s']:.2f} s"
+                              + (f", steady {1e3 * r['steady_s']:.0f} ms" if "steady_s" in r
+                                 else "") + f"  [{time.perf_counter() - t0:.0f} s]",
+                              flush=True)
+                    write("topology_scaling", dict(t_end=args.t_end, rtol=1e-3, rows=rows))
+    return rows
+
+
+def band_entries(topo, size):
+    from peelnet.discretise import discretise
+
+    plan = linalg.make_plan_for(discretise(build(topo, size), 1), method="band")
+    return plan.n_nodes * (2 * plan.kl + plan.ku + 1)
+
+
+def plot(rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 4.2))
+    axes = fig.subplots(1, 3)
+    colours = {"ladder": "C0", "lattice": "C1", "tree": "C2"}
+    ok = [r for r in rows if "ns_per_cell_iter" in r]
+    for topo, col in colours.items():
+        for method, ls in (("sparse", "-"), ("band", "--")):
+            for cells, mk in ((8, "o"), (32, "s")):
+                sel = sorted((r for r in ok if r["topology"] == topo and r["method"] == method
+                              and r["cells_per_channel"] == cells), key=lambda r: r["channels"])
+                if not sel:
+                    continue
+                n = [r["channels"] for r in sel]
+                lab = f"{topo} {method} {cells} cells"
+                axes[0].loglog(n, [r["ns_per_cell_iter"] for r in sel], mk + ls, color=col,
+                               label=lab, ms=4)
+                axes[1].loglog(n, [r["traced_peak_MB"] for r in sel], mk + ls, color=col,
+                               ms=4)
+                st = [r for r in sel if "steady_s" in r]
+                if st and method == "sparse":
+                    axes[2].loglog([r["channels"] for r in st], [r["steady_s"] for r in st],
+                                   mk + "-", color=col, label=topo, ms=4)
+    axes[0].axhline(100, color="grey", lw=0.6, ls=":")
+    axes[0].set_ylabel("ns per cell per Newton iteration")
+    axes[1].set_ylabel("traced peak memory of a run (MB)")
+    axes[2].set_ylabel("steady solve (s)")
+    axes[2].axhline(1.0, color="grey", lw=0.6, ls=":")
+    for ax in axes:
+        ax.set_xlabel("peeling channels")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=6, ncol=2)
+    axes[2].legend(fontsize=7)
+    axes[0].set_title("node solve: sparse (solid) vs band (dashed)", fontsize=9)
+    axes[1].set_title("memory (8 o / 32 s cells per channel)", fontsize=9)
+    axes[2].set_title("pn.steady", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "topology_scaling.png", dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--cells", type=int, nargs="+", default=[8, 32])
+    ap.add_argument("--t-end", type=float, default=0.05)
+    ap.add_argument("--band-cap", type=float, default=2e7)
+    ap.add_argument("--timeout", type=float, default=900)
+    ap.add_argument("--resume", action="store_true", help="keep the rows already written")
+    ap.add_argument("--plot-only", action="store_true")
+    ap.add_argument("--one", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--steady", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.one:
+        topo, size, cells, method = args.one
+        return one(topo, int(size), int(cells), method, args.t_end, args.steady)
+    if args.plot_only:
+        rows = json.loads((RESULTS / "topology_scaling.json").read_text())["rows"]
+    else:
+        rows = run_all(args)
+    plot(rows)
+    print(f"wrote {RESULTS / 'topology_scaling.json'}")
+    print(footer())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,16 +1,18 @@
 """Any topology at scale: the node solve on ladder arrays, square lattices and binary
 trees from 10^2 to 3 x 10^4 channels, old (band) against new (sparse) side by side.
 
-Every point: fill from dry at 30 kPa to ``--t-end`` (0.05 s) at rtol 1e-3, 8 and 32
+Every point: fill from dry at 30 kPa to ``--t-end`` (0.02 s) at rtol 1e-3, 8 and 32
 cells per channel, active set off (every cell in every Newton iteration), in its own
-process (a fresh heap; the numba cache warm): wall time, solve time, steps, Newton
+process (a fresh heap; the numba cache warm; ~3 x 10^4 channels at 8 cells only unless
+``--largest-cells 8 32``): wall time, solve time, steps, Newton
 iterations, ns per cell per Newton iteration (``solve_time / (cells * iterations)``),
 factorisations, traced peak memory of the run (tracemalloc: the arrays allocated from
 Python -- the system, plan, work, results), peak RSS, the plan time and the node factor's
 size (``peelnet.linalg.factor_stats``); and the steady solve (median of 3 after one
 warm-up) on the same network. The two node solvers of a point run one after the other
 (same load); the band solver is skipped where its storage exceeds ``--band-cap``
-entries (a tree's band holds its widest level: ~n^2/4). A plain microbenchmark also
+entries or ``--band-work-cap`` multiply-adds per factorisation (a tree's band holds its
+widest level: ~n^2/4 entries). A plain microbenchmark also
 factors the same Schur complement with SuperLU (scipy ``splu``, its own MMD order) to
 compare a well-kept sparse library with the compiled factor.
 
@@ -19,6 +21,7 @@ with outlet leaves); channel 20 mm, r 0.25 mm, a 2.11 mm^2/MPa, water.
 
     python benchmarks/topology_scaling.py                  # everything (~40 min)
     python benchmarks/topology_scaling.py --quick          # 10^2-10^3 only
+    python benchmarks/topology_scaling.py --part linear    # factor + solve alone
     python benchmarks/topology_scaling.py --plot-only
 
 Writes ``benchmarks/results/topology_scaling.json`` and ``topology_scaling.png``.
@@ -81,6 +84,14 @@ def one(topo, size, cells, method, t_end, steady):
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     st = res.stats
+    # short runs repeated (median solve time of up to 7 runs within ~3 s)
+    solves, total = [st["solve_time"]], st["wall_time"]
+    while total < 3.0 and len(solves) < 7:
+        r2 = pn.simulate(net, t_end, cells=cells, rtol=1e-3, save_at=[0.0, t_end],
+                         fields=False, active_set=False)
+        solves.append(r2.stats["solve_time"])
+        total += r2.stats["wall_time"]
+    st = dict(st, solve_time=statistics.median(solves))
     out = dict(topology=topo, size=size, channels=len(net.channels), cells_per_channel=cells,
                method=method, wall=st["wall_time"], solve=st["solve_time"],
                setup=st.get("setup_time", 0.0), steps=st["steps"],
@@ -89,17 +100,20 @@ def one(topo, size, cells, method, t_end, steady):
                ns_per_cell_iter=1e9 * st["solve_time"] / (st["cells"] *
                                                            st["newton_iterations"]),
                traced_peak_MB=peak / 2**20, discretise_s=t_disc, plan_s=t_plan,
-               factor=fst, mass_balance=st.get("mass_balance_error"),
+               runs=len(solves), factor=fst, mass_balance=st.get("mass_balance_error"),
                volume=float(res.volume()[-1]),
                peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    out["linear"] = linear_costs(net, cells, method)
+    out["linear"]["share_of_solve"] = (
+        1e-6 * (out["linear"]["factor_us"] * out["factorisations"] +
+                out["linear"]["solve_us"] * out["newton"]) / st["solve_time"])
     if steady:
-        tol = 1e-13
-        try:
-            pn.steady(net)
-        except pn.SolverError as e:                 # recorded; timed at the next tol
-            out["steady_error"] = str(e)[:200]
-            tol = 1e-12
-            pn.steady(net, tol=tol)
+        for tol in (1e-13, 1e-12, 1e-11, 1e-10):
+            try:
+                pn.steady(net, tol=tol)
+                break
+            except pn.SolverError as e:             # recorded; timed at a looser tol
+                out.setdefault("steady_error", str(e)[:200])
         ts = []
         for _ in range(3):
             t0 = time.perf_counter()
@@ -112,25 +126,92 @@ def one(topo, size, cells, method, t_end, steady):
     print(json.dumps(out, default=float))
 
 
-def splu_compare(net, cells):
-    """Factor + solve of one Schur complement: compiled sparse LU against SuperLU."""
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
-
+def _wet_jacobian(net, cells, method):
     from peelnet.discretise import discretise
     from peelnet.kernels import assemble
 
     sysm = discretise(net, cells)
     K = sysm.kern
-    y = np.full(sysm.n_p, 2e4)
-    P = np.concatenate([y, sysm.bc_pressures(0.0)])
+    P = np.concatenate([np.full(sysm.n_p, 2e4), sysm.bc_pressures(0.0)])
     o = [np.zeros(sysm.n_p), np.zeros(sysm.nnz), np.zeros(K.n_cells), np.zeros(sysm.nnz),
          np.zeros(sysm.n_bnd)]
     assemble(K, P, sysm.bc_flows(0.0), True, *o, *[np.zeros(K.n_cells) for _ in range(3)])
-    Jd = o[3] - 1e-3 * o[1]
-    plan = linalg.make_plan_for(sysm, method="sparse")
-    W = linalg.make_work(plan)
+    plan = linalg.make_plan_for(sysm, method=method)
     act = linalg.full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
+    return sysm, plan, linalg.make_work(plan), act, o[3] - 1e-3 * o[1]
+
+
+def linear_costs(net, cells, method):
+    """Microseconds per call of the structured factorisation (cells and node factor),
+    of its cell part alone, and of one solve, at a wet state (median of repeats)."""
+    sysm, plan, W, act, Jd = _wet_jacobian(net, cells, method)
+    b = np.ones(sysm.n_p)
+    x = np.zeros(sysm.n_p)
+    calls = {"factor_us": lambda: linalg.factor(plan, W, Jd, act, 1e-3),
+             "cells_us": lambda: linalg._channels(plan, W, Jd, act),
+             "solve_us": lambda: linalg.solve(plan, W, Jd, b, x, act)}
+    out = {}
+    linalg.factor(plan, W, Jd, act, 1e-3)
+    for name, fn in calls.items():
+        fn()
+        n_rep = 1 + int(5e-2 / max(_t(fn), 1e-7))
+        out[name] = 1e6 * statistics.median(_t(fn) for _ in range(min(n_rep, 300)))
+    linalg.factor(plan, W, Jd, act, 1e-3)
+    out["node_factor_us"] = out["factor_us"] - out["cells_us"]
+    return out
+
+
+def part_linear(args):
+    """The node solve alone, old against new interleaved in one process: factor (cells
+    and nodes) and solve of the same wet-state Jacobian, sparse and band in turn,
+    median of 5 rounds; every size and cell count (band where within its caps)."""
+    out = []
+    for topo, (_, sizes) in TOPOLOGIES.items():
+        for size in sizes:
+            for cells in args.cells:
+                net = build(topo, size)
+                r = dict(topology=topo, size=size, channels=len(net.channels),
+                         cells_per_channel=cells)
+                entries, work = band_size(topo, size)
+                methods = ["sparse"] + (["band"] if entries <= args.band_cap and
+                                        work <= args.band_work_cap else [])
+                setups = {m: _wet_jacobian(net, cells, m) for m in methods}
+                t = {m: {"factor": [], "solve": []} for m in methods}
+                for _ in range(5):
+                    for m in methods:
+                        sysm, plan, W, act, Jd = setups[m]
+                        b = np.ones(sysm.n_p)
+                        x = np.zeros(sysm.n_p)
+                        t[m]["factor"].append(_t(lambda: linalg.factor(plan, W, Jd, act,
+                                                                       1e-3)))
+                        t[m]["solve"].append(_t(lambda: linalg.solve(plan, W, Jd, b, x,
+                                                                     act)))
+                for m in methods:
+                    n_cells = setups[m][0].n_cells
+                    r[m] = {k: 1e9 * statistics.median(v) / n_cells for k, v in t[m].items()}
+                    r[m]["stats"] = linalg.factor_stats(setups[m][1])
+                if "band" in methods:
+                    xs = np.zeros(setups["sparse"][0].n_p)
+                    xb = np.zeros_like(xs)
+                    for m, xx in (("sparse", xs), ("band", xb)):
+                        sysm, plan, W, act, Jd = setups[m]
+                        linalg.factor(plan, W, Jd, act, 1e-3)
+                        linalg.solve(plan, W, Jd, np.ones(sysm.n_p), xx, act)
+                    r["max_rel_diff"] = float(np.max(np.abs(xs - xb)) / np.max(np.abs(xb)))
+                out.append(r)
+                print(f"{topo:7s} {r['channels']:6d} ch x {cells:2d}: ns/cell factor+solve "
+                      + ", ".join(f"{m} {r[m]['factor']:.1f}+{r[m]['solve']:.1f}"
+                                  for m in methods), flush=True)
+                del setups
+    return out
+
+
+def splu_compare(net, cells):
+    """Factor + solve of one Schur complement: compiled sparse LU against SuperLU."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    sysm, plan, W, act, Jd = _wet_jacobian(net, cells, "sparse")
     linalg._channels(plan, W, Jd, act)
     linalg._schur_values(plan, W, Jd, act)
     S = sp.csc_matrix((W.sv.copy(), (plan.s_row, plan.s_col)),
@@ -165,50 +246,67 @@ def run_all(args):
     path = RESULTS / "topology_scaling.json"
     rows = json.loads(path.read_text())["rows"] if (path.exists() and args.resume) else []
     done = {(r["topology"], r["size"], r["cells_per_channel"], r["method"]) for r in rows}
-    for topo, (builder, sizes) in TOPOLOGIES.items():
-        for size in sizes[:2] if args.quick else sizes:
-            for cells in args.cells:
-                for method in ("sparse", "band"):
-                    key = (topo, size, cells, method)
-                    if key in done:
-                        continue
-                    if method == "band" and band_entries(topo, size) > args.band_cap:
-                        rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
-                                         method=method, skipped=f"band storage above "
-                                         f"{args.band_cap:.0e} entries"))
-                        continue
-                    cmd = [sys.executable, __file__, "--one", topo, str(size), str(cells),
-                           method, "--t-end", str(args.t_end)]
-                    if cells == args.cells[0]:
-                        cmd.append("--steady")
-                    t0 = time.perf_counter()
-                    o = subprocess.run(cmd, capture_output=True, text=True,
-                                       timeout=args.timeout)
-                    if o.returncode:
-                        rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
-                                         method=method, error=o.stderr[-800:]))
-                        print(f"{topo} {size} {cells} {method}: FAILED\n{o.stderr[-800:]}",
-                              flush=True)
-                    else:
-                        r = json.loads(o.stdout.strip().splitlines()[-1])
-                        rows.append(r)
-                        print(f"{topo:7s} {r['channels']:6d} ch x {cells:2d} {method:6s}: "
-                              f"wall {r['wall']:7.2f} s solve {r['solve']:7.2f} s steps "
-                              f"{r['steps']:4d} newton {r['newton']:4d} -> "
-                              f"{r['ns_per_cell_iter']:6.0f} ns/cell/it, traced "
-                              f"{r['traced_peak_MB']:7.1f} MB, plan {r['plan_s']:.2f} s"
-                              + (f", steady {1e3 * r['steady_s']:.0f} ms" if "steady_s" in r
-                                 else "") + f"  [{time.perf_counter() - t0:.0f} s]",
-                              flush=True)
-                    write("topology_scaling", dict(t_end=args.t_end, rtol=1e-3, rows=rows))
+    points = []                       # smallest sizes of every topology first
+    for level in range(2 if args.quick else 5):
+        for topo, (builder, sizes) in TOPOLOGIES.items():
+            if level < len(sizes):
+                size = sizes[level]
+                big = TOPOLOGIES[topo][0] is not binary_tree and level == 3 or \
+                    TOPOLOGIES[topo][0] is binary_tree and level == 4
+                for cells in (args.largest_cells if big else args.cells):
+                    for method in ("sparse", "band"):
+                        points.append((topo, size, cells, method))
+    for topo, size, cells, method in points:
+        key = (topo, size, cells, method)
+        if key in done:
+            continue
+        if method == "band":
+            entries, work = band_size(topo, size)
+            if entries > args.band_cap or work > args.band_work_cap:
+                rows.append(dict(topology=topo, size=size,
+                                 cells_per_channel=cells, method=method,
+                                 skipped=f"band storage {entries:.1e} entries, "
+                                 f"{work:.1e} multiply-adds per factorisation"))
+                continue
+        cmd = [sys.executable, __file__, "--one", topo, str(size), str(cells),
+               method, "--t-end", str(args.t_end)]
+        if cells == min(args.cells) and method == "sparse":
+            cmd.append("--steady")
+        t0 = time.perf_counter()
+        try:
+            o = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+        except subprocess.TimeoutExpired:
+            rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
+                             method=method, error=f"timeout {args.timeout} s"))
+            print(f"{topo} {size} {cells} {method}: timeout", flush=True)
+            continue
+        if o.returncode:
+            rows.append(dict(topology=topo, size=size, cells_per_channel=cells,
+                             method=method, error=o.stderr[-800:]))
+            print(f"{topo} {size} {cells} {method}: FAILED\n{o.stderr[-800:]}",
+                  flush=True)
+        else:
+            r = json.loads(o.stdout.strip().splitlines()[-1])
+            rows.append(r)
+            print(f"{topo:7s} {r['channels']:6d} ch x {cells:2d} {method:6s}: "
+                  f"wall {r['wall']:7.2f} s solve {r['solve']:7.2f} s steps "
+                  f"{r['steps']:4d} newton {r['newton']:4d} -> "
+                  f"{r['ns_per_cell_iter']:6.0f} ns/cell/it, traced "
+                  f"{r['traced_peak_MB']:7.1f} MB, plan {r['plan_s']:.2f} s"
+                  + (f", steady {1e3 * r['steady_s']:.0f} ms" if "steady_s" in r
+                     else "") + f"  [{time.perf_counter() - t0:.0f} s]",
+                  flush=True)
+        write("topology_scaling", dict(t_end=args.t_end, rtol=1e-3, rows=rows))
     return rows
 
 
-def band_entries(topo, size):
+def band_size(topo, size):
+    """Storage (entries) and multiply-adds of one band factorisation."""
     from peelnet.discretise import discretise
 
     plan = linalg.make_plan_for(discretise(build(topo, size), 1), method="band")
-    return plan.n_nodes * (2 * plan.kl + plan.ku + 1)
+    return (plan.n_nodes * (2 * plan.kl + plan.ku + 1),
+            plan.n_nodes * plan.kl * (plan.kl + plan.ku + 1))
 
 
 def plot(rows):
@@ -255,12 +353,59 @@ def plot(rows):
     fig.savefig(RESULTS / "topology_scaling.png", dpi=120)
 
 
+def table(rows) -> str:
+    """The markdown table of the README: per topology, size and cells, the sparse and
+    band node solvers side by side."""
+    by = {}
+    for r in rows:
+        by.setdefault((r["topology"], r["size"], r["cells_per_channel"]), {})[r["method"]] = r
+    out = ["| network | channels | cells/ch | ns/cell/it sparse (band) | node solve share "
+           "sparse (band) | steps / Newton | traced peak MB | steady ms |",
+           "|---|---|---|---|---|---|---|---|"]
+    order = {t: i for i, t in enumerate(TOPOLOGIES)}
+    for (topo, size, cells), d in sorted(by.items(), key=lambda kv: (order[kv[0][0]],
+                                                                      kv[0][1], kv[0][2])):
+        s, b = d.get("sparse", {}), d.get("band", {})
+        if "ns_per_cell_iter" not in s:
+            why = s.get("error", "").strip().splitlines()[-1:] or ["not run"]
+            out.append(f"| {topo} | {build_channels(topo, size)} | {cells} | failed: "
+                       f"{why[0][:90]} | | | | |")
+            continue
+
+        def band(key, fmt):
+            if key(b) is None:
+                return " (skipped)" if "skipped" in b else " (failed)" if "error" in b \
+                    else ""
+            return f" ({fmt.format(key(b))})"
+
+        ns = lambda r: r.get("ns_per_cell_iter")  # noqa: E731
+        sh = lambda r: 100 * r["linear"]["share_of_solve"] if "linear" in r else None  # noqa
+        st = f"{1e3 * s['steady_s']:.0f}" if "steady_s" in s else ""
+        if "steady_error" in s:
+            st += f" (tol {s['steady_tol']:g})"
+        out.append(f"| {topo} | {s['channels']} | {cells} | {ns(s):.0f}{band(ns, '{:.0f}')} | "
+                   f"{sh(s):.0f}%{band(sh, '{:.0f}%')} | {s['steps']} / {s['newton']} | "
+                   f"{s['traced_peak_MB']:.0f} | {st} |")
+    return "\n".join(out)
+
+
+def build_channels(topo, size):
+    return {"ladder": size, "lattice": 2 * size * (size - 1) + 2,
+            "tree": 2 ** size - 1}[topo]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--part", choices=["runs", "linear"], default="runs",
+                    help="runs: the filling runs and steady; linear: the node solve alone, "
+                         "sparse and band interleaved (added to the same JSON)")
     ap.add_argument("--cells", type=int, nargs="+", default=[8, 32])
-    ap.add_argument("--t-end", type=float, default=0.05)
+    ap.add_argument("--largest-cells", type=int, nargs="+", default=[8],
+                    help="cells per channel at ~3 x 10^4 channels")
+    ap.add_argument("--t-end", type=float, default=0.02)
     ap.add_argument("--band-cap", type=float, default=2e7)
+    ap.add_argument("--band-work-cap", type=float, default=3e8)
     ap.add_argument("--timeout", type=float, default=900)
     ap.add_argument("--resume", action="store_true", help="keep the rows already written")
     ap.add_argument("--plot-only", action="store_true")
@@ -270,11 +415,19 @@ def main(argv=None):
     if args.one:
         topo, size, cells, method = args.one
         return one(topo, int(size), int(cells), method, args.t_end, args.steady)
+    if args.part == "linear":
+        path = RESULTS / "topology_scaling.json"
+        data = json.loads(path.read_text())
+        data.pop("environment", None)
+        data["linear"] = part_linear(args)
+        write("topology_scaling", data)
+        return
     if args.plot_only:
         rows = json.loads((RESULTS / "topology_scaling.json").read_text())["rows"]
     else:
         rows = run_all(args)
     plot(rows)
+    print(table(rows))
     print(f"wrote {RESULTS / 'topology_scaling.json'}")
     print(footer())
 

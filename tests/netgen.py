@@ -61,6 +61,19 @@ def random_network(seed: int, n_channels: int = 20, n_manifolds: int = 4, flow_i
     return net
 
 
+def add_cluster_faces(system, J, hb):
+    """Add the floating clusters' internal manifolds (``hb`` times their conductance;
+    not in the Jacobian data) to the matrix ``J`` (dense or LIL) in floating point."""
+    K = system.kern
+    for f in np.flatnonzero(K.face_clu):
+        i, j = int(K.face_L[f]), int(K.face_R[f])
+        g = hb * K.face_cond[f]
+        J[i, i] += g
+        J[j, j] += g
+        J[i, j] -= g
+        J[j, i] -= g
+
+
 #: A small valid scene (inlet, channel, junction, manifold, outlet) for scene tests.
 BASE_SCENE = """
 [network]

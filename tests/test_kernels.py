@@ -9,7 +9,7 @@ from peelnet import linalg
 from peelnet.discretise import discretise
 from peelnet.kernels import assemble, assemble_ref, boundary_flux
 
-from netgen import random_network
+from netgen import add_cluster_faces, random_network
 
 
 def _state(system, seed, dry_fraction=0.3):
@@ -267,16 +267,5 @@ def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active, meth
     assert np.max(err) < 1e-12            # measured 4e-16 (wet and dry)
     # the same matrix assembled in floating point is singular to round-off
     Jf = system.csr(Jd)[:system.n_p, :system.n_p].toarray()
-    _add_cluster_faces_dense(system, Jf, hb)
+    add_cluster_faces(system, Jf, hb)
     assert np.linalg.cond(Jf) > 1e15        # measured 1e17
-
-
-def _add_cluster_faces_dense(system, J, hb):
-    K = system.kern
-    for f in np.flatnonzero(K.face_clu):
-        i, j = int(K.face_L[f]), int(K.face_R[f])
-        g = hb * K.face_cond[f]
-        J[i, i] += g
-        J[j, j] += g
-        J[i, j] -= g
-        J[j, i] -= g

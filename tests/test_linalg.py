@@ -10,7 +10,7 @@ from peelnet import linalg
 from peelnet.discretise import discretise
 from peelnet.kernels import assemble
 
-from netgen import CHANNEL, binary_tree, ladder_array, random_network, square_lattice
+from netgen import CHANNEL, add_cluster_faces, binary_tree, ladder_array, random_network, square_lattice
 
 
 def _jacobian(system, seed, hb=1e-2, dry_fraction=0.3):
@@ -35,28 +35,16 @@ def _solve(system, Jd, method="sparse", act=None, **kw):
     code = linalg.factor(plan, work, Jd, act, 1e-2)
     x = np.zeros(system.n_p)
     J = system.csr(Jd)[:system.n_p, :system.n_p].tolil()
-    _add_cluster_faces(system, J, 1e-2)
+    add_cluster_faces(system, J, 1e-2)
     b = J.tocsr() @ (np.random.default_rng(0).normal(size=system.n_p) * 1e3)
     if code == 0:
         linalg.solve(plan, work, Jd, b, x, act)
     return code, x, b, plan, work
 
 
-def _add_cluster_faces(system, J, hb):
-    """The floating clusters' internal manifolds (not in the Jacobian data)."""
-    K = system.kern
-    for f in np.flatnonzero(K.face_clu):
-        i, j = int(K.face_L[f]), int(K.face_R[f])
-        g = hb * K.face_cond[f]
-        J[i, i] += g
-        J[j, j] += g
-        J[i, j] -= g
-        J[j, i] -= g
-
-
 def _matrix(system, Jd, hb=1e-2):
     J = system.csr(Jd)[:system.n_p, :system.n_p].tolil()
-    _add_cluster_faces(system, J, hb)
+    add_cluster_faces(system, J, hb)
     return J.tocsr()
 
 

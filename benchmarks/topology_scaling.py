@@ -244,7 +244,9 @@ def _t(fn):
 
 def run_all(args):
     path = RESULTS / "topology_scaling.json"
-    rows = json.loads(path.read_text())["rows"] if (path.exists() and args.resume) else []
+    base = json.loads(path.read_text()) if (path.exists() and args.resume) else {}
+    base.pop("environment", None)
+    rows = base.pop("rows", [])
     done = {(r["topology"], r["size"], r["cells_per_channel"], r["method"]) for r in rows}
     points = []                       # smallest sizes of every topology first
     for level in range(2 if args.quick else 5):
@@ -267,6 +269,7 @@ def run_all(args):
                                  cells_per_channel=cells, method=method,
                                  skipped=f"band storage {entries:.1e} entries, "
                                  f"{work:.1e} multiply-adds per factorisation"))
+                write("topology_scaling", dict(base, t_end=args.t_end, rtol=1e-3, rows=rows))
                 continue
         cmd = [sys.executable, __file__, "--one", topo, str(size), str(cells),
                method, "--t-end", str(args.t_end)]
@@ -296,7 +299,7 @@ def run_all(args):
                   + (f", steady {1e3 * r['steady_s']:.0f} ms" if "steady_s" in r
                      else "") + f"  [{time.perf_counter() - t0:.0f} s]",
                   flush=True)
-        write("topology_scaling", dict(t_end=args.t_end, rtol=1e-3, rows=rows))
+        write("topology_scaling", dict(base, t_end=args.t_end, rtol=1e-3, rows=rows))
     return rows
 
 
@@ -309,14 +312,30 @@ def band_size(topo, size):
             plan.n_nodes * plan.kl * (plan.kl + plan.ku + 1))
 
 
-def plot(rows):
+def plot(rows, linear=()):
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(13, 4.2))
-    axes = fig.subplots(1, 3)
+    fig = Figure(figsize=(17, 4.2))
+    axes = list(fig.subplots(1, 4))
+    lin_ax = axes.pop(1)
+    for topo, col in {"ladder": "C0", "lattice": "C1", "tree": "C2"}.items():
+        for method, ls in (("sparse", "-"), ("band", "--")):
+            for cells, mk in ((8, "o"), (32, "s")):
+                sel = sorted((r for r in linear if r["topology"] == topo and method in r
+                              and r["cells_per_channel"] == cells), key=lambda r: r["channels"])
+                if sel:
+                    lin_ax.loglog([r["channels"] for r in sel],
+                                  [r[method]["factor"] + r[method]["solve"] for r in sel],
+                                  mk + ls, color=col, ms=4,
+                                  label=f"{topo} {method} {cells} cells")
+    lin_ax.set_xlabel("peeling channels")
+    lin_ax.set_ylabel("factor + solve, ns per cell")
+    lin_ax.set_title("node solve alone, interleaved (median of 5)", fontsize=9)
+    lin_ax.grid(True, which="both", alpha=0.3)
+    lin_ax.legend(fontsize=6, ncol=2)
     colours = {"ladder": "C0", "lattice": "C1", "tree": "C2"}
     ok = [r for r in rows if "ns_per_cell_iter" in r]
     for topo, col in colours.items():
@@ -346,7 +365,7 @@ def plot(rows):
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=6, ncol=2)
     axes[2].legend(fontsize=7)
-    axes[0].set_title("node solve: sparse (solid) vs band (dashed)", fontsize=9)
+    axes[0].set_title("whole run: sparse (solid) vs band (dashed), one run each", fontsize=9)
     axes[1].set_title("memory (8 o / 32 s cells per channel)", fontsize=9)
     axes[2].set_title("pn.steady", fontsize=9)
     fig.tight_layout()
@@ -422,11 +441,11 @@ def main(argv=None):
         data["linear"] = part_linear(args)
         write("topology_scaling", data)
         return
-    if args.plot_only:
-        rows = json.loads((RESULTS / "topology_scaling.json").read_text())["rows"]
-    else:
-        rows = run_all(args)
-    plot(rows)
+    if not args.plot_only:
+        run_all(args)
+    data = json.loads((RESULTS / "topology_scaling.json").read_text())
+    rows = data["rows"]
+    plot(rows, data.get("linear", ()))
     print(table(rows))
     print(f"wrote {RESULTS / 'topology_scaling.json'}")
     print(footer())

@@ -219,16 +219,18 @@ def test_active_subset_sparse_equals_band(name):
 
 
 def test_band_method_selectable_for_runs():
-    net = ladder_array(5)
     runs = {}
     for m in ("sparse", "band"):
+        net = ladder_array(5)        # a fresh network: its systems (and plans) are cached
         old = linalg.NODE_SOLVER
         linalg.NODE_SOLVER = m
         try:
             runs[m] = pn.simulate(net, 0.02, cells=8, save_at=[0.02])
         finally:
             linalg.NODE_SOLVER = old
+        assert discretise(net, 8).memo["plan"].method == (linalg.SPARSE if m == "sparse"
+                                                          else linalg.BAND)
     a, b = (runs[m].flow("c0", "end")[-1] for m in ("sparse", "band"))
     assert abs(a - b) <= 1e-6 * abs(b)
     with pytest.raises(ValueError, match="method"):
-        linalg.make_plan_for(discretise(net, 2), method="dense")
+        linalg.make_plan_for(discretise(ladder_array(2), 2), method="dense")

@@ -22,6 +22,7 @@ with outlet leaves); channel 20 mm, r 0.25 mm, a 2.11 mm^2/MPa, water.
     python benchmarks/topology_scaling.py                  # everything (~40 min)
     python benchmarks/topology_scaling.py --quick          # 10^2-10^3 only
     python benchmarks/topology_scaling.py --part linear    # factor + solve alone
+    python benchmarks/topology_scaling.py --part paired    # 10^4 x 32, alternated
     python benchmarks/topology_scaling.py --plot-only
 
 Writes ``benchmarks/results/topology_scaling.json`` and ``topology_scaling.png``.
@@ -203,6 +204,25 @@ def part_linear(args):
                       + ", ".join(f"{m} {r[m]['factor']:.1f}+{r[m]['solve']:.1f}"
                                   for m in methods), flush=True)
                 del setups
+    return out
+
+
+def part_paired(args):
+    """Whole runs at ~10^4 channels x 32 cells, sparse and band alternated (each in its
+    own process), ``--rounds`` rounds: the old-vs-new comparison with the drift of the
+    machine's load shared by both."""
+    out = []
+    for topo, size in (("ladder", 10000), ("lattice", 71)):
+        for rnd in range(args.rounds):
+            for method in ("sparse", "band"):
+                o = subprocess.run([sys.executable, __file__, "--one", topo, str(size), "32",
+                                    method, "--t-end", str(args.t_end)], capture_output=True,
+                                   text=True, timeout=args.timeout)
+                r = json.loads(o.stdout.strip().splitlines()[-1])
+                r["round"] = rnd
+                out.append(r)
+                print(f"{topo} {size} x 32 {method} round {rnd}: solve {r['solve']:.2f} s, "
+                      f"{r['ns_per_cell_iter']:.0f} ns/cell/it", flush=True)
     return out
 
 
@@ -416,9 +436,11 @@ def build_channels(topo, size):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--part", choices=["runs", "linear"], default="runs",
+    ap.add_argument("--part", choices=["runs", "linear", "paired"], default="runs",
                     help="runs: the filling runs and steady; linear: the node solve alone, "
-                         "sparse and band interleaved (added to the same JSON)")
+                         "sparse and band interleaved; paired: whole runs at 10^4 x 32, "
+                         "sparse and band alternated (both added to the same JSON)")
+    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--cells", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--largest-cells", type=int, nargs="+", default=[8],
                     help="cells per channel at ~3 x 10^4 channels")
@@ -434,11 +456,11 @@ def main(argv=None):
     if args.one:
         topo, size, cells, method = args.one
         return one(topo, int(size), int(cells), method, args.t_end, args.steady)
-    if args.part == "linear":
+    if args.part in ("linear", "paired"):
         path = RESULTS / "topology_scaling.json"
         data = json.loads(path.read_text())
         data.pop("environment", None)
-        data["linear"] = part_linear(args)
+        data[args.part] = globals()[f"part_{args.part}"](args)
         write("topology_scaling", data)
         return
     if not args.plot_only:

@@ -128,9 +128,16 @@ LinWork = namedtuple("LinWork", ["m", "dd", "X", "up", "sv", "lu", "wv", "AB", "
 
 def make_plan_for(system, method=None, fallback="auto") -> Plan:
     """:func:`make_plan` for a :class:`peelnet.discretise.System` (with its floating
-    manifold clusters)."""
+    manifold clusters; a system that has any is given the band solver unless
+    ``method`` says otherwise)."""
     K = system.kern
     nc = system.n_cells
+    if method is None and system.clusters and NODE_SOLVER == "sparse":
+        # floating clusters: the band LU with partial pivoting. With the sparse one
+        # (static pivots; a cluster's root row can have a zero diagonal) a random
+        # network with two clusters ran off its steady state near it (3.7e-3 of its
+        # largest flow at 30 s, 2e-4 at 10 s; seed 0 of tests/test_transient.py)
+        method = "band"
     faces = np.flatnonzero(K.face_clu)
     cf = [(int(K.face_L[f]) - nc, int(K.face_R[f]) - nc, float(K.face_cond[f])) for f in faces]
     return make_plan(system.indptr, system.indices, nc, system.n_p, system.cell_offset,

@@ -68,6 +68,22 @@ def test_long_run_converges_to_steady(seed):
             assert res.flow(e, where)[-1] == pytest.approx(sol.flow(e), abs=1e-3 * qs)
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="open bug (issue 12), 'floating clusters near steady': with two "
+                          "floating manifold clusters and no pump, the run reaches the "
+                          "steady flows to 2e-4 at 10 s and then drifts off them (3.8e-3 at "
+                          "30 s, order 1-2, half the steps rejected on one channel's last "
+                          "cells); with the pump it holds 1.4e-5")
+def test_long_run_with_two_floating_clusters_stays_at_steady():
+    net = random_network(0, flow_inlet=False)
+    sol = pn.steady(net)
+    res = pn.simulate(net, 30.0, cells=12, rtol=1e-6, save_at=[])
+    qs = max(abs(q) for q in sol.flows.values())
+    for e in net.edges:
+        for where in ("start", "end"):
+            assert res.flow(e, where)[-1] == pytest.approx(sol.flow(e), abs=1e-3 * qs)
+
+
 def test_initial_steady_stays_steady():
     net = random_network(2, flow_inlet=False)
     sol = pn.steady(net)

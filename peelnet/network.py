@@ -496,43 +496,66 @@ class Network:
         g.add_edges_from((u, v) for u, v in self._g.edges())
         terminal = {n for n, d in self._g.nodes(data=True) if d["control"] in ("pressure", "flow")}
         root = {}
+        single = set()                        # nodes of parts with one boundary node
         for comp in nx.connected_components(g):
             t = terminal & comp
+            if len(t) <= 1:
+                single |= comp
             if len(t) == 1:
                 r = next(iter(t))
                 root.update({n: r for n in comp if n != r})
-            if len(t) <= 1:
-                continue
-            sub = g.subgraph(comp)
-            blocks = [set(b) for b in nx.biconnected_components(sub)]
-            cuts = set(nx.articulation_points(sub))
-            tree = nx.Graph()
-            tree.add_nodes_from(("b", i) for i in range(len(blocks)))
-            tree.add_edges_from((("b", i), ("c", c)) for i, b in enumerate(blocks) for c in b & cuts)
-
-            def is_terminal(x):
-                # a block counts through its own boundary nodes (cut nodes stand apart)
-                return bool((blocks[x[1]] - cuts) & t) if x[0] == "b" else x[1] in t
-
-            leaves = [x for x in tree if tree.degree(x) <= 1 and not is_terminal(x)]
-            while leaves:
-                x = leaves.pop()
-                if x not in tree:
+        blocks = [b for b in nx.biconnected_components(g) if not b & single]
+        seen = set()
+        cuts = set()
+        for b in blocks:
+            cuts |= b & seen
+            seen |= b
+        b_cuts = [b & cuts for b in blocks]   # the block-cut tree, as adjacency lists
+        c_blocks = {c: [] for c in cuts}
+        for k, cs in enumerate(b_cuts):
+            for c in cs:
+                c_blocks[c].append(k)
+        deg_b = [len(cs) for cs in b_cuts]
+        deg_c = {c: len(ks) for c, ks in c_blocks.items()}
+        alive_b = [True] * len(blocks)
+        alive_c = {c: True for c in cuts}
+        # a block counts through its own boundary nodes (cut nodes stand apart)
+        term_b = [bool((b - cuts) & terminal) for b in blocks]
+        leaves = [("b", k) for k in range(len(blocks)) if deg_b[k] <= 1 and not term_b[k]]
+        leaves += [("c", c) for c in cuts if deg_c[c] <= 1 and c not in terminal]
+        while leaves:
+            kind, x = leaves.pop()
+            if kind == "b":
+                if not alive_b[x]:
                     continue
-                nbrs = list(tree[x])
-                tree.remove_node(x)
-                leaves += [y for y in nbrs if tree.degree(y) <= 1 and not is_terminal(y)]
-            live = set()
-            for x in tree:
-                live |= blocks[x[1]] if x[0] == "b" else {x[1]}
-            for r in live:                    # each dead part touches the live set once
-                stack = [m for m in sub[r] if m not in live and m not in root]
-                while stack:
-                    m = stack.pop()
-                    if m in root:
-                        continue
-                    root[m] = r
-                    stack += [k for k in sub[m] if k not in live and k not in root]
+                alive_b[x] = False
+                for c in b_cuts[x]:
+                    if alive_c[c]:
+                        deg_c[c] -= 1
+                        if deg_c[c] <= 1 and c not in terminal:
+                            leaves.append(("c", c))
+            else:
+                if not alive_c[x]:
+                    continue
+                alive_c[x] = False
+                for k in c_blocks[x]:
+                    if alive_b[k]:
+                        deg_b[k] -= 1
+                        if deg_b[k] <= 1 and not term_b[k]:
+                            leaves.append(("b", k))
+        live = {c for c in cuts if alive_c[c]}
+        for k, b in enumerate(blocks):
+            if alive_b[k]:
+                live |= b
+        live |= terminal - single
+        for r in live:                        # each dead part touches the live set once
+            stack = [m for m in g[r] if m not in live and m not in root]
+            while stack:
+                m = stack.pop()
+                if m in root:
+                    continue
+                root[m] = r
+                stack += [k for k in g[m] if k not in live and k not in root]
         return root
 
     def pressure_scale(self, t_end=None) -> float:

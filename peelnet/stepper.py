@@ -1267,11 +1267,11 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
                 if O.V[r, i] == K.cell_Vdry[i]:
                     continue
                 l = K.cell_law[i]
-                if K.law_Ul[l] == 0.0 and \
-                        O.V[r, i] >= K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
-                    # on the open law the pressure polynomial is as good, and a stiff
-                    # cell's booked volume carries its Newton defect (which the
-                    # inverse would turn into a pressure outside the prescribed range)
+                if O.V[r, i] >= K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
+                    # on the open law (an unsqueezed valve cell too) the pressure
+                    # polynomial is as good, and a stiff cell's booked volume carries its
+                    # Newton defect (which the inverse would turn into a pressure outside
+                    # the prescribed range)
                     continue
                 c = K.cell_ctrl[i]
                 pc = 0.0
@@ -1287,7 +1287,15 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
                                             tau, True)
                 p = _pressure_of_volume(K, i, O.V[r, i], pc)
                 if p == p:
-                    O.Y[r, i] = p
+                    # within the range of the step values, like every saved unknown (a
+                    # stiff squeezed cell keeps its Newton pressure at the steps, and
+                    # the inverse of its booked sliver of volume would amplify the defect)
+                    lo = Y[0, i]
+                    hi = Y[0, i]
+                    for j in range(m + 1):
+                        lo = min(lo, Y[j, i])
+                        hi = max(hi, Y[j, i])
+                    O.Y[r, i] = min(max(p, lo), hi)
         ist[IST.OUT_N] = r + 1
         ist[IST.OUT_NEXT] += 1
     return False

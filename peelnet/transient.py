@@ -900,8 +900,11 @@ def _options(options, run, overrides) -> Options:
     """Options from an explicit :class:`Options`, the run settings and keywords."""
     base = options or Options()
     kw = {f.name: getattr(base, f.name) for f in _dc_fields(Options)}
-    for k in ("method", "rtol", "atol"):
-        if k in run and (options is None or getattr(options, k) == getattr(Options(), k)):
+    # every run setting that is an option (a scene's jacobian, first_step, ...: with
+    # only method, rtol and atol taken, simulate(scene) ran another Newton policy than
+    # `peelnet run` of the same scene)
+    for k in run:
+        if k in kw and (options is None or getattr(options, k) == getattr(Options(), k)):
             kw[k] = run[k]
     unknown = set(overrides) - set(kw)
     if unknown:

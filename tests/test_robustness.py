@@ -291,6 +291,27 @@ def test_simulate_takes_a_scene():
     assert res2.stats["cells"] == sum(res2.meta["channels"][c]["n"] for c in res2.channels)
 
 
+def test_simulate_of_a_scene_runs_as_peelnet_run_does(tmp_path):
+    """Every [run] setting of a scene that is a solver option reaches simulate(scene):
+    it took only method, rtol and atol, so the scene's Newton policy (jacobian = "fresh"
+    by the scene schema) was lost and the same scene took 490 steps in Python and 379
+    in `peelnet run`."""
+    from peelnet.cli import main
+
+    sc = pn.load_scene(ROOT / "networks" / "single_channel.toml", overrides={
+        "run.t_end": "0.05 s", "run.jacobian": "fresh", "run.first_step": "1 us"})
+    res = pn.simulate(sc)
+    assert res.stats["jacobian"] == "fresh"
+    kw = sc.simulate_kwargs()
+    ref = pn.simulate(sc.network, kw.pop("t_end"), **kw)
+    assert res.stats["steps"] == ref.stats["steps"]
+    assert main(["run", str(ROOT / "networks" / "single_channel.toml"), "--quiet", "--no-plot",
+                 "--set", "run.t_end=0.05", "--set", 'run.first_step="1 us"',
+                 "--out", str(tmp_path)]) == 0
+    np.testing.assert_array_equal(pn.load(tmp_path / "result.h5").node_pressure("end"),
+                                  res.node_pressure("end"))
+
+
 # ---------------------------------------------------------- no silent acceptance
 def test_events_are_never_dropped():
     """The 120-channel array: every channel reports its arrival (the buffer is drained

@@ -510,43 +510,33 @@ class Network:
         for b in blocks:
             cuts |= b & seen
             seen |= b
-        b_cuts = [b & cuts for b in blocks]   # the block-cut tree, as adjacency lists
-        c_blocks = {c: [] for c in cuts}
-        for k, cs in enumerate(b_cuts):
-            for c in cs:
-                c_blocks[c].append(k)
-        deg_b = [len(cs) for cs in b_cuts]
-        deg_c = {c: len(ks) for c, ks in c_blocks.items()}
-        alive_b = [True] * len(blocks)
-        alive_c = {c: True for c in cuts}
-        # a block counts through its own boundary nodes (cut nodes stand apart)
-        term_b = [bool((b - cuts) & terminal) for b in blocks]
-        leaves = [("b", k) for k in range(len(blocks)) if deg_b[k] <= 1 and not term_b[k]]
-        leaves += [("c", c) for c in cuts if deg_c[c] <= 1 and c not in terminal]
-        while leaves:
-            kind, x = leaves.pop()
-            if kind == "b":
-                if not alive_b[x]:
-                    continue
-                alive_b[x] = False
-                for c in b_cuts[x]:
-                    if alive_c[c]:
-                        deg_c[c] -= 1
-                        if deg_c[c] <= 1 and c not in terminal:
-                            leaves.append(("c", c))
-            else:
-                if not alive_c[x]:
-                    continue
-                alive_c[x] = False
-                for k in c_blocks[x]:
-                    if alive_b[k]:
-                        deg_b[k] -= 1
-                        if deg_b[k] <= 1 and not term_b[k]:
-                            leaves.append(("b", k))
-        live = {c for c in cuts if alive_c[c]}
+        # the block-cut tree: blocks ("b", k) and cut nodes ("c", n), as adjacency lists
+        adj = {("b", k): [("c", c) for c in b & cuts] for k, b in enumerate(blocks)}
+        for c in cuts:
+            adj[("c", c)] = []
         for k, b in enumerate(blocks):
-            if alive_b[k]:
-                live |= b
+            for c in b & cuts:
+                adj[("c", c)].append(("b", k))
+        # a block counts through its own boundary nodes (cut nodes stand apart)
+        term = {x: bool((blocks[x[1]] - cuts) & terminal) if x[0] == "b" else x[1] in terminal
+                for x in adj}
+        deg = {x: len(ys) for x, ys in adj.items()}
+        alive = {x: True for x in adj}
+        leaves = [x for x in adj if deg[x] <= 1 and not term[x]]
+        while leaves:
+            x = leaves.pop()
+            if not alive[x]:
+                continue
+            alive[x] = False
+            for y in adj[x]:
+                if alive[y]:
+                    deg[y] -= 1
+                    if deg[y] <= 1 and not term[y]:
+                        leaves.append(y)
+        live = set()
+        for x, on in alive.items():
+            if on:
+                live |= blocks[x[1]] if x[0] == "b" else {x[1]}
         live |= terminal - single
         for r in live:                        # each dead part touches the live set once
             stack = [m for m in g[r] if m not in live and m not in root]

@@ -149,6 +149,14 @@ class System:
         side = "left" if from_left else "right"
         return np.array([self.schedules[n](t, side) for n in self.dirichlet], dtype=float)
 
+    def bc_pressures_at(self, ts, from_left: bool = False) -> np.ndarray:
+        """:meth:`bc_pressures` at each time of ``ts``: shape ``(len(ts), n_dirichlet)``."""
+        side = "left" if from_left else "right"
+        ts = np.asarray(ts, float)
+        if not self.dirichlet:
+            return np.zeros((ts.size, 0))
+        return np.stack([self.schedules[n].values(ts, side) for n in self.dirichlet], axis=1)
+
     def bc_flows(self, t: float, from_left: bool = False) -> np.ndarray:
         side = "left" if from_left else "right"
         return np.array([self.schedules[n](t, side) for n in self.flows], dtype=float)

@@ -185,6 +185,15 @@ def cell_areas(K, P, out):
 
 
 @jit
+def snapshot_rows(K, P, A, F):
+    """:func:`cell_areas` and :func:`face_fluxes` of every row of ``P`` (saved states:
+    one compiled call per batch of rows)."""
+    for r in range(P.shape[0]):
+        cell_areas(K, P[r], A[r])
+        face_fluxes(K, P[r], F[r])
+
+
+@jit
 def schedule_value(offs, times, left, right, b, t, from_left):
     """Value of knot table ``b`` at time ``t`` (twin of ``schedules.table_value``)."""
     o = offs[b]

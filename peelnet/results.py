@@ -463,12 +463,8 @@ class Result:
         """Write the result to an HDF5 file (read it back with :func:`peelnet.load`)."""
         rec = Recorder(self.meta, path=path, store_fields=self.p_cells is not None,
                        scene_text=self.extra.get("scene_text"))
-        for k in range(self.t.size):
-            rec.append(self.t[k], None if self.p_cells is None else self.p_cells[k],
-                       None if self.a_cells is None else self.a_cells[k], self.node_p[k],
-                       self.edge_q[k], self.bvol[k], self.vol[k],
-                       None if self.valve_c is None else self.valve_c[k],
-                       {key: v[k] for key, v in self.series.items()})
+        rec.extend(self.t, self.p_cells, self.a_cells, self.node_p, self.edge_q, self.bvol,
+                   self.vol, self.valve_c, self.series)
         rec.finish(self.status, self.events, self.stats, self.extra)
 
 
@@ -527,34 +523,53 @@ class Recorder:
             self._h5 = f
 
     def append(self, t, p, a, node_p, edge_q, bvol, vol, valves=None, series=None):
-        valves = np.zeros((self.n_valves, 3)) if valves is None else np.asarray(valves, float)
-        series = {k: np.array(series[k], dtype=float) if series and k in series else
-                  np.full(shape, np.nan) for k, shape in self.series_shapes.items()}
+        """Append one saved state (see :meth:`extend`)."""
+        one = lambda x: None if x is None else np.asarray(x, dtype=float)[None]  # noqa: E731
+        self.extend([t], one(p), one(a), one(node_p), one(edge_q), one(bvol), [vol],
+                    one(valves), None if series is None else
+                    {k: one(v) for k, v in series.items()})
+
+    def extend(self, t, p, a, node_p, edge_q, bvol, vol, valves=None, series=None):
+        """Append saved states, one row per time of ``t`` (arrays with a leading row
+        axis; ``series`` maps names to such arrays, missing ones are NaN). One HDF5
+        write per dataset per call."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        n = t.size
+        if n == 0:
+            return
+        rows = lambda x, shape: np.array(x, dtype=float).reshape((n,) + shape)  # noqa: E731
+        m = self.meta
+        valves = np.zeros((n, self.n_valves, 3)) if valves is None else \
+            rows(valves, (self.n_valves, 3))
+        series = {k: rows(series[k], shape) if series and k in series else
+                  np.full((n,) + shape, np.nan) for k, shape in self.series_shapes.items()}
+        blocks = dict(node_p=rows(node_p, (len(m["nodes"]),)),
+                      edge_q=rows(edge_q, (len(m["edges"]), 2)),
+                      bvol=rows(bvol, (len(m["boundaries"]),)), vol=rows(vol, ()),
+                      valve_c=valves)
+        if self.store_fields:
+            blocks["p"] = rows(p, (m["n_stored_cells"],))
+            blocks["a"] = rows(a, (m["n_stored_cells"],))
+        for k, v in blocks.items():
+            getattr(self, k).append(v)
         for k in self.series_shapes:
             self.series[k].append(series[k])
-        self.valve_c.append(valves)
-        self.t.append(float(t))
-        if self.store_fields:
-            self.p.append(np.array(p, dtype=float))
-            self.a.append(np.array(a, dtype=float))
-        self.node_p.append(np.array(node_p, dtype=float))
-        self.edge_q.append(np.array(edge_q, dtype=float))
-        self.bvol.append(np.array(bvol, dtype=float))
-        self.vol.append(float(vol))
+        self.t.extend(t.tolist())
         f = self._h5
         if f is not None:
             k = len(self.t)
-            items = [("t", t), ("nodes/pressure", node_p), ("edges/flow", edge_q),
-                     ("boundary/volume", bvol), ("volume", vol)]
+            items = [("t", t), ("nodes/pressure", blocks["node_p"]),
+                     ("edges/flow", blocks["edge_q"]), ("boundary/volume", blocks["bvol"]),
+                     ("volume", blocks["vol"])]
             if self.n_valves:
                 items.append(("valves/centre", valves))
-            items += [(f"series/{k}", series[k]) for k in self.series_shapes]
+            items += [(f"series/{key}", series[key]) for key in self.series_shapes]
             if self.store_fields:
-                items += [("fields/pressure", p), ("fields/area", a)]
+                items += [("fields/pressure", blocks["p"]), ("fields/area", blocks["a"])]
             for name, val in items:
                 ds = f[name]
                 ds.resize(k, axis=0)
-                ds[k - 1] = val
+                ds[k - n:k] = val
             # flushing costs milliseconds: at most once a second (an interrupt or a
             # failure closes the file, which flushes everything)
             now = time.monotonic()
@@ -564,8 +579,11 @@ class Recorder:
 
     def result(self, status="complete", events=None, stats=None, extra=None) -> Result:
         n = len(self.t)
-        stack = lambda xs, shape: np.array(xs, dtype=float).reshape((n,) + shape)  # noqa
         m = self.meta
+
+        def stack(blocks, shape):
+            return np.concatenate(blocks, axis=0) if blocks else np.zeros((0,) + shape)
+
         return Result(
             t=np.array(self.t, dtype=float), meta=m,
             p_cells=stack(self.p, (m["n_stored_cells"],)) if self.store_fields else None,
@@ -573,12 +591,11 @@ class Recorder:
             node_p=stack(self.node_p, (len(m["nodes"]),)),
             edge_q=stack(self.edge_q, (len(m["edges"]), 2)),
             bvol=stack(self.bvol, (len(m["boundaries"]),)),
-            vol=np.array(self.vol, dtype=float),
+            vol=stack(self.vol, ()),
             events=events if events is not None else EventTable(),
             stats=stats or {}, status=status, extra=extra or {},
-            valve_c=np.array(self.valve_c, dtype=float).reshape(n, self.n_valves, 3),
-            series={k: np.array(v, dtype=float).reshape((n,) + self.series_shapes[k])
-                    for k, v in self.series.items()})
+            valve_c=stack(self.valve_c, (self.n_valves, 3)).reshape(n, self.n_valves, 3),
+            series={k: stack(v, self.series_shapes[k]) for k, v in self.series.items()})
 
     def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
         res = self.result(status, events, stats, extra)

@@ -19,7 +19,7 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ["fine_times", "EventSaver", "EVENT_REFINE", "EVENT_WINDOW", "MAX_EXTRA"]
+__all__ = ["fine_times", "is_member", "EventSaver", "EVENT_REFINE", "EVENT_WINDOW", "MAX_EXTRA"]
 
 #: the fine grid is this many times finer than the save grid
 EVENT_REFINE = 10
@@ -39,15 +39,25 @@ def fine_times(save, refine=EVENT_REFINE) -> np.ndarray:
     return (save[:-1, None] + np.diff(save)[:, None] * frac[None, :]).ravel()
 
 
+def is_member(sorted_values, T) -> np.ndarray:
+    """Which entries of ``T`` occur exactly in the sorted array ``sorted_values``."""
+    T = np.asarray(T, float)
+    if not sorted_values.size:
+        return np.zeros(T.shape, bool)
+    k = np.minimum(np.searchsorted(sorted_values, T), sorted_values.size - 1)
+    return sorted_values[k] == T
+
+
 class EventSaver:
-    """Sits between the stepper's outputs and the recorder.
+    """Sits between the stepper's outputs and the recorder; works on batches of rows.
 
     Parameters
     ----------
     stepper : Stepper
         Asked for its reached time (``.t``) and its events (``.events()``).
     record : callable
-        ``record(t, y, V, B, series)`` saves one state.
+        ``record(T, Y, V, B, series)`` saves the states of rows ``T`` (arrays with a
+        leading row axis; ``series`` maps names to such arrays).
     save, fine : arrays
         The save grid (always kept) and the fine times (kept near events).
     window : float
@@ -59,21 +69,24 @@ class EventSaver:
     def __init__(self, stepper, record, save, fine, window, max_extra):
         self.stp = stepper
         self.record = record
-        self.save = set(np.asarray(save, float).tolist())
-        self.fine = set(np.asarray(fine, float).tolist())
+        self.save = np.unique(np.asarray(save, float))
+        self.fine = np.unique(np.asarray(fine, float))
         self.window = float(window)
         self.left = int(max_extra)
-        self.pending = deque()
+        self.pending = []          # batches waiting: (T, is_save, Y, V, B, series)
         self.batch_end = None      # reached time during the current batch of outputs
         self.known = -np.inf       # events before this time are all known
+        self.last = -np.inf        # latest time taken (a batch delivered again is skipped)
         self.ev = np.zeros(0)
         self.kept = 0
 
-    def wants(self, t) -> bool:
-        return t in self.save or t in self.fine
+    def wants(self, T) -> np.ndarray:
+        """Which of the times ``T`` are saves or fine times."""
+        return is_member(self.save, T) | is_member(self.fine, T)
 
-    def on_output(self, t, y, V, B, series=None):
-        """An interpolated state at ``t`` (a save or a fine time)."""
+    def on_outputs(self, T, Y, V, B, series):
+        """Interpolated states at the times ``T`` (saves or fine times, increasing; the
+        arrays may be the stepper's buffer: what has to wait is copied)."""
         reached = self.stp.t
         if reached != self.batch_end:
             # a new batch of outputs: the events of the previous batch have been read
@@ -82,8 +95,13 @@ class EventSaver:
                 self.known = self.batch_end
             self.batch_end = reached
             self.ev = np.sort(np.asarray(self.stp.events().time, float))
-        self.pending.append((t, t in self.save, np.array(y, float), np.array(V, float),
-                             np.array(B, float), series))
+        new = np.asarray(T, float) > self.last
+        if np.any(new):
+            if not np.all(new):
+                T, Y, V, B = T[new], Y[new], V[new], B[new]
+                series = {k: v[new] for k, v in series.items()}
+            self.pending.append((T, is_member(self.save, T), Y, V, B, series))
+            self.last = float(T[-1])
         self._flush(self.known)
 
     def finish(self):
@@ -91,19 +109,38 @@ class EventSaver:
         self.ev = np.sort(np.asarray(self.stp.events().time, float))
         self._flush(np.inf)
 
-    def _near_event(self, t) -> bool:
+    def _near_event(self, T) -> np.ndarray:
+        T = np.asarray(T, float)
         if not self.ev.size:
-            return False
-        k = int(np.searchsorted(self.ev, t))
-        near = [abs(self.ev[i] - t) for i in (k - 1, k) if 0 <= i < self.ev.size]
-        return min(near) <= self.window
+            return np.zeros(T.shape, bool)
+        k = np.searchsorted(self.ev, T)
+        before = np.abs(self.ev[np.clip(k - 1, 0, self.ev.size - 1)] - T)
+        after = np.abs(self.ev[np.clip(k, 0, self.ev.size - 1)] - T)
+        return np.minimum(before, after) <= self.window
 
     def _flush(self, known):
-        while self.pending and (self.pending[0][0] + self.window <= known or known == np.inf):
-            t, is_save, y, V, B, series = self.pending.popleft()
-            if is_save:
-                self.record(t, y, V, B, series)
-            elif self.left > 0 and self._near_event(t):
-                self.left -= 1
-                self.kept += 1
-                self.record(t, y, V, B, series)
+        if not self.pending:
+            return
+        if len(self.pending) == 1:
+            T, is_save, Y, V, B, series = self.pending[0]
+        else:
+            T, is_save, Y, V, B = (np.concatenate([b[i] for b in self.pending])
+                                   for i in range(5))
+            series = {k: np.concatenate([b[5][k] for b in self.pending])
+                      for k in self.pending[0][5]}
+        # times increase, so the decided states are a prefix
+        n = T.size if known == np.inf else int(np.searchsorted(T + self.window, known,
+                                                               side="right"))
+        extra = ~is_save[:n] & self._near_event(T[:n])
+        cand = np.flatnonzero(extra)
+        extra[cand[self.left:]] = False      # the budget goes to the earliest
+        take = is_save[:n] | extra
+        self.left -= int(min(cand.size, self.left))
+        self.kept += int(np.count_nonzero(extra))
+        if np.any(take):
+            self.record(T[:n][take], Y[:n][take], V[:n][take], B[:n][take],
+                        {k: v[:n][take] for k, v in series.items()})
+        # what waits is copied (the arrays may be the stepper's reused buffer)
+        self.pending = [] if n == T.size else \
+            [(T[n:].copy(), is_save[n:].copy(), np.array(Y[n:]), np.array(V[n:]),
+              np.array(B[n:]), {k: np.array(v[n:]) for k, v in series.items()})]

@@ -49,6 +49,11 @@ class Schedule:
         """Value at time ``t``; at a knot, ``side`` picks the limit from the left/right."""
         return table_value(self.times, self.left, self.right, float(t), side == "left")
 
+    def values(self, ts, side: str = "right") -> np.ndarray:
+        """Values at many times at once (saved states: one call per batch, not per time);
+        equal to ``[self(t, side) for t in ts]``."""
+        return table_values(self.times, self.left, self.right, ts, side == "left")
+
     def max_abs(self, t_end=None) -> float:
         """Largest magnitude the schedule takes (for pressure scales); a table takes its
         extremes at its knots, so ``t_end`` is not needed."""
@@ -77,6 +82,25 @@ def table_value(times, left, right, t: float, from_left: bool) -> float:
     t0, t1 = times[k], times[k + 1]
     v0, v1 = right[k], left[k + 1]
     return float(v0 + (v1 - v0) * (t - t0) / (t1 - t0))
+
+
+def table_values(times, left, right, ts, from_left: bool) -> np.ndarray:
+    """:func:`table_value` at every time of ``ts`` (vectorised, the same values)."""
+    times, left, right = (np.asarray(x, float) for x in (times, left, right))
+    ts = np.asarray(ts, float)
+    n = times.size
+    k = np.clip(np.searchsorted(times, ts, side="right") - 1, 0, max(n - 2, 0))
+    if n > 1:
+        t0, t1 = times[k], times[k + 1]
+        out = right[k] + (left[k + 1] - right[k]) * (ts - t0) / (t1 - t0)
+    else:
+        out = np.full(ts.shape, right[0])
+    at = np.clip(np.searchsorted(times, ts, side="left"), 0, n - 1)
+    knot = times[at] == ts
+    out = np.where(knot, left[at] if from_left else right[at], out)
+    out = np.where((ts < times[0]) | (from_left & (ts == times[0])), left[0], out)
+    out = np.where((ts > times[-1]) | ((not from_left) & (ts == times[-1])), right[-1], out)
+    return out
 
 
 def _checked(value, quantity, what):
@@ -263,6 +287,10 @@ class Function(Schedule):
         if float(t) in self._bp:
             return self.limit(t, side)
         return self.evaluate(t)
+
+    def values(self, ts, side: str = "right") -> np.ndarray:
+        """The callable at each time of ``ts`` (one Python call per time)."""
+        return np.array([self(t, side) for t in np.asarray(ts, float)], dtype=float)
 
     def jumps_at(self, t: float) -> bool:
         """Do the one-sided values differ at ``t``?"""

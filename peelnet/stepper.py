@@ -149,7 +149,7 @@ def make_work(system, n_fun_vals: int) -> Work:
 def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
     """Output buffer for the interpolated states at ``times`` (sorted)."""
     row = n_p + n_cells + n_bnd + 1
-    n_buf = int(max(1, min(256, budget_floats // max(row, 1), len(times) or 1)))
+    n_buf = int(max(1, min(4096, budget_floats // max(row, 1), len(times) or 1)))
     return Out(times=np.ascontiguousarray(times, dtype=float), T=np.zeros(n_buf),
                Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_cells)),
                B=np.zeros((n_buf, n_bnd)), Q=np.zeros((n_buf, n_bnd)))
@@ -1214,6 +1214,11 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
     time (``Pext``, their values at the step's end, for callables)."""
     t = st[ST.T]
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    if ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
+        lo = np.empty(Y.shape[1])
+        hi = np.empty(Y.shape[1])
+    else:
+        return False
     while ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
         r = ist[IST.OUT_N]
         if r >= O.T.size:
@@ -1238,23 +1243,36 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
         if exact < 0:
             cnt[CNT.NINTERP] += 1
         O.T[r] = tau
-        for i in range(Y.shape[1]):
-            acc = 0.0
-            lo = Y[0, i]
-            hi = Y[0, i]
-            for j in range(m + 1):
-                acc += lw[j] * Y[j, i]
-                lo = min(lo, Y[j, i])
-                hi = max(hi, Y[j, i])
-            # within the range of the values it interpolates: a polynomial of degree up
-            # to 5 through the Newton pressures of a stiff cell (rtol-sized scatter)
-            # overshot it by 50x (a 1 um channel's cells 0.85% above its inlet)
-            O.Y[r, i] = min(max(acc, lo), hi)
-        for i in range(Vh.shape[1]):
-            acc = 0.0
-            for j in range(m + 1):
-                acc += lw[j] * Vh[j, i]
-            O.V[r, i] = acc
+        # j outer, unknowns inner: contiguous rows (the transposed order cost ~14 ns
+        # per unknown and output at 256 cells)
+        yr = O.Y[r]
+        n_y = Y.shape[1]
+        for i in range(n_y):
+            yr[i] = lw[0] * Y[0, i]
+        for j in range(1, m + 1):
+            w = lw[j]
+            for i in range(n_y):
+                yr[i] += w * Y[j, i]
+        # within the range of the values it interpolates: a polynomial of degree up to
+        # 5 through the Newton pressures of a stiff cell (rtol-sized scatter) overshot
+        # it by 50x (a 1 um channel's cells 0.85% above its inlet)
+        for i in range(n_y):
+            lo[i] = Y[0, i]
+            hi[i] = Y[0, i]
+        for j in range(1, m + 1):
+            for i in range(n_y):
+                lo[i] = min(lo[i], Y[j, i])
+                hi[i] = max(hi[i], Y[j, i])
+        for i in range(n_y):
+            yr[i] = min(max(yr[i], lo[i]), hi[i])
+        vr = O.V[r]
+        n_v = Vh.shape[1]
+        for i in range(n_v):
+            vr[i] = lw[0] * Vh[0, i]
+        for j in range(1, m + 1):
+            w = lw[j]
+            for i in range(n_v):
+                vr[i] += w * Vh[j, i]
         for b in range(Bh.shape[1]):
             acc = 0.0
             for j in range(m + 1):
@@ -1290,12 +1308,7 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
                     # within the range of the step values, like every saved unknown (a
                     # stiff squeezed cell keeps its Newton pressure at the steps, and
                     # the inverse of its booked sliver of volume would amplify the defect)
-                    lo = Y[0, i]
-                    hi = Y[0, i]
-                    for j in range(m + 1):
-                        lo = min(lo, Y[j, i])
-                        hi = max(hi, Y[j, i])
-                    O.Y[r, i] = min(max(p, lo), hi)
+                    O.Y[r, i] = min(max(p, lo[i]), hi[i])
         ist[IST.OUT_N] = r + 1
         ist[IST.OUT_NEXT] += 1
     return False

@@ -20,7 +20,7 @@ import numpy as np
 from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
 from .errors import SolverError
-from .kernels import assemble, cell_areas, face_fluxes
+from .kernels import assemble, cell_areas, snapshot_rows
 from .linalg import full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import JUMP_FRACTION, Function
@@ -175,7 +175,7 @@ class Stepper:
         Planned end time (s): sets the first step when none is given.
     out_times : array, optional
         Times (> t0, sorted) at which interpolated states are delivered to the
-        ``on_output`` callback of :meth:`advance_to`.
+        ``on_outputs`` callback of :meth:`advance_to`.
     """
 
     def __init__(self, system: System, options: Options, p_scale: float, t_end: float,
@@ -267,8 +267,6 @@ class Stepper:
         self._adaptive = True
         self.events_raw: list = []
         self.jumps_located: list = []
-        self._out_next = 0
-        self.output_flows = np.full(self.out.B.shape[1], np.nan)
 
     # -- schedules ----------------------------------------------------------------------
     def _rebuild_sched(self):
@@ -459,15 +457,17 @@ class Stepper:
                          self.hist, self.mon, self.act, self.out, self.fo, self.io, self.st,
                          self.ist, self.cnt, float(t_stop))
 
-    def advance_to(self, t_stop: float, on_budget=None, on_output=None) -> int:
+    def advance_to(self, t_stop: float, on_budget=None, on_outputs=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
 
         ``on_budget(stepper)`` is called every ``steps_per_call`` steps (progress bars,
         wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
-        ``on_output(t, y, V, B)`` receives each interpolated output (time, pressures,
-        booked cell volumes, boundary volumes), in time order; meanwhile
-        ``self.output_flows`` holds that output's boundary flows (the time derivative of
-        the boundary volumes' interpolant, m^3/s; NaN where there is none).
+        ``on_outputs(T, Y, V, B, Q)`` receives the interpolated outputs in batches, in
+        time order, one row per output: times, pressures, booked cell volumes, boundary
+        volumes and boundary flows (the time derivative of the boundary volumes'
+        interpolant, m^3/s; NaN where there is none). A batch interrupted inside the
+        callback is delivered again (whole) by the next :meth:`_drain_outputs`, so the
+        callback skips the times it already has.
         """
         while True:
             t0 = _time.perf_counter()
@@ -482,7 +482,7 @@ class Stepper:
             if status == S.NEED_BC:
                 self._supply_bc()
                 continue
-            self._drain_outputs(on_output)
+            self._drain_outputs(on_outputs)
             if status in (S.EVENTS_FULL, S.OUT_FULL):
                 self._drain_events()
                 continue
@@ -493,19 +493,15 @@ class Stepper:
                 continue
             return status
 
-    def _drain_outputs(self, on_output):
-        """Deliver the interpolated outputs buffered by the compiled loop. Safe to call
-        again after an interruption (Ctrl-C inside ``on_output``, or between the compiled
-        call and this one): delivery resumes where it stopped, so no saved time is lost."""
+    def _drain_outputs(self, on_outputs):
+        """Deliver the interpolated outputs buffered by the compiled loop, as one batch.
+        Safe to call again after an interruption (Ctrl-C inside ``on_outputs``, or
+        between the compiled call and this one): the batch is kept until the callback
+        has returned, so no saved time is lost."""
         n = int(self.ist[IST.OUT_N])
         O = self.out
-        if on_output is not None:
-            while self._out_next < n:
-                r = self._out_next
-                self._out_next += 1
-                self.output_flows = O.Q[r]
-                on_output(float(O.T[r]), O.Y[r], O.V[r], O.B[r])
-        self._out_next = 0
+        if on_outputs is not None and n:
+            on_outputs(O.T[:n].copy(), O.Y[:n], O.V[:n], O.B[:n], O.Q[:n])
         self.ist[IST.OUT_N] = 0
 
     def _drain_events(self):
@@ -641,16 +637,26 @@ class _Snapshot:
         self.v_ctrl = np.array([v["ctrl"] for v in vals], dtype=np.int64)
 
     def __call__(self, P):
+        """The saved quantities of one extended pressure vector ``P``."""
+        return tuple(x[0] for x in self.rows(np.asarray(P, float)[None, :]))
+
+    def rows(self, P):
+        """The saved quantities of each row of ``P`` (states, extended pressures): cell
+        pressures and areas of the stored channels, node pressures, edge end flows
+        ``(n, n_edges, 2)`` and valve centres ``(n, n_valves, 3)``; one compiled call."""
         s = self.s
-        cell_areas(s.kern, P, self.A)
-        face_fluxes(s.kern, P, self.fq)
-        q = np.zeros((self.first.size, 2))
+        P = np.ascontiguousarray(P, dtype=float)
+        n = P.shape[0]
+        A = np.zeros((n, s.n_cells))
+        fq = np.zeros((n, s.n_faces))
+        snapshot_rows(s.kern, P, A, fq)
+        q = np.zeros((n, self.first.size, 2))
         m0, m1 = self.first >= 0, self.last >= 0
-        q[m0, 0] = self.fq[self.first[m0]]
-        q[m1, 1] = self.fq[self.last[m1]]
-        valves = np.stack([P[self.v_cell], self.A[self.v_cell], P[self.v_ctrl]], axis=1) \
-            if self.v_cell.size else np.zeros((0, 3))
-        return (P[self.store_idx], self.A[self.store_idx], P[self.slots], q, valves)
+        q[:, m0, 0] = fq[:, self.first[m0]]
+        q[:, m1, 1] = fq[:, self.last[m1]]
+        valves = np.stack([P[:, self.v_cell], A[:, self.v_cell], P[:, self.v_ctrl]], axis=2) \
+            if self.v_cell.size else np.zeros((n, 0, 3))
+        return (P[:, self.store_idx], A[:, self.store_idx], P[:, self.slots], q, valves)
 
 
 def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
@@ -817,41 +823,63 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     meta = result_meta(system, stored, float(stp.fo[FO.P_WET]))
     if beams is not None:
         meta["beams"] = beams.meta()
-    save_set = set(save.tolist())
     snap = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
-    def record(t, y, V, B, from_left=True, series=None):
+    def record_rows(T, Y, V, B, series, from_left=True):
         # a state saved at a jump is the one just before it: boundary values from the
         # left (the start is the consistent state after its jump: from the right)
-        p, a, nodep, q, valves = snap(stp.pressures_ext(y, t, from_left=from_left))
-        if series is None:
-            # a state that is not an interpolated output (the start, the reached
-            # state): its boundary flows come from the edge flows (NaN here)
-            series = _series(np.full(B.size, np.nan))
-        rec.append(t, p, a, nodep, q, B.copy(), float(V.sum()), valves, series)
+        new = T > (rec.t[-1] if rec.t else -math.inf)     # a batch delivered again
+        if not np.any(new):
+            return
+        T, Y, V, B = T[new], Y[new], V[new], B[new]
+        P = np.concatenate([Y[:, :system.n_p], system.bc_pressures_at(T, from_left)], axis=1)
+        p, a, nodep, q, valves = snap.rows(P)
+        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves,
+                   {k: v[new] for k, v in series.items()})
 
-    def _series(flows):
+    def record(t, y, V, B, from_left=True):
+        # a state that is not an interpolated output (the start, the reached state):
+        # its boundary flows come from the edge flows (NaN here)
         series = beams.snapshot() if beams is not None else {}
-        series["boundary/flow"] = np.array(flows, dtype=float)
-        return series
+        series["boundary/flow"] = np.full(B.size, np.nan)
+        record_rows(np.array([t]), np.asarray(y)[None], np.asarray(V)[None],
+                    np.asarray(B)[None], {k: np.asarray(v)[None] for k, v in series.items()},
+                    from_left=from_left)
+
+    from .saving import is_member
 
     saver = None
     if fine.size:
         from .saving import EVENT_WINDOW, MAX_EXTRA, EventSaver
 
-        saver = EventSaver(stp, lambda t, y, V, B, series: record(t, y, V, B, series=series),
-                           save, fine, EVENT_WINDOW * t_end / max(save.size - 1, 1),
-                           MAX_EXTRA * save.size)
+        saver = EventSaver(stp, record_rows, save, fine,
+                           EVENT_WINDOW * t_end / max(save.size - 1, 1), MAX_EXTRA * save.size)
+    save_arr = np.unique(np.asarray(save, float))
 
-    def on_output(t, y, V, B):
+    def on_outputs(T, Y, V, B, Q):
+        wanted = saver.wants(T) if saver is not None else is_member(save_arr, T)
+        series = {"boundary/flow": Q}
         if beams is not None:
-            beams.advance(t, stp.pressures_ext(y, t))
+            # the beams are advanced through every output (saves and beam samples); the
+            # deflections are kept at the wanted ones
+            snaps = []
+            for r in range(T.size):
+                if T[r] > beams.t:
+                    beams.advance(float(T[r]), stp.pressures_ext(Y[r], float(T[r])))
+                if wanted[r]:
+                    snaps.append(beams.snapshot())
+            if snaps:
+                series.update({k: np.array([d[k] for d in snaps]) for k in snaps[0]})
+            series = {k: (v if k.startswith("beam/") else v[wanted]) for k, v in series.items()}
+        else:
+            series = {k: v[wanted] for k, v in series.items()}
+        if not np.any(wanted):
+            return
         if saver is not None:
-            if saver.wants(t):
-                saver.on_output(t, y, V, B, _series(stp.output_flows))
-        elif t in save_set:
-            record(t, y, V, B, series=_series(stp.output_flows))
+            saver.on_outputs(T[wanted], Y[wanted], V[wanted], B[wanted], series)
+        else:
+            record_rows(T[wanted], Y[wanted], V[wanted], B[wanted], series)
 
     def saves_done():
         if saver is not None:
@@ -863,7 +891,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     watch = _Watch(stp, progress, t_end, wall_time, max_steps, t_wall0)
     status_text = "complete"
     try:
-        status = stp.advance_to(t_end, watch.on_budget, on_output)
+        status = stp.advance_to(t_end, watch.on_budget, on_outputs)
         saves_done()
         if status == S.BUDGET:
             status_text = "stopped"
@@ -874,7 +902,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
             raise _solver_error(stp, status, res) from None
     except KeyboardInterrupt as exc:
         try:
-            stp._drain_outputs(on_output)       # saves already interpolated, not yet kept
+            stp._drain_outputs(on_outputs)      # saves already interpolated, not yet kept
             stp._drain_events()
         finally:
             saves_done()

@@ -373,11 +373,7 @@ class Result:
 
     def mass_balance_error(self) -> float:
         """max_t |V(t) - V(0) - sum_b B_b(t)| / max(max_t V, max_t sum |B|)."""
-        net_in = self.bvol.sum(axis=1) if self.bvol.size else np.zeros_like(self.vol)
-        defect = np.abs(self.vol - self.vol[0] - net_in)
-        scale = max(float(np.max(np.abs(self.vol))), float(np.max(np.abs(self.bvol), initial=0)),
-                    1e-300)
-        return float(defect.max() / scale)
+        return mass_balance_error(self.vol, self.bvol)
 
     def final(self) -> dict:
         """Node pressures and edge flows at the last saved time."""
@@ -466,6 +462,18 @@ class Result:
         rec.extend(self.t, self.p_cells, self.a_cells, self.node_p, self.edge_q, self.bvol,
                    self.vol, self.valve_c, self.series)
         rec.finish(self.status, self.events, self.stats, self.extra)
+
+
+def mass_balance_error(vol, bvol) -> float:
+    """``max_t |V(t) - V(0) - sum_b B_b(t)| / max(max_t V, max_t sum |B|)`` of stored
+    volumes ``vol`` ``(n,)`` and boundary volumes ``bvol`` ``(n, n_boundaries)``; NaN
+    with no saved time."""
+    if not len(vol):
+        return math.nan
+    net_in = bvol.sum(axis=1) if bvol.size else np.zeros_like(vol)
+    defect = np.abs(vol - vol[0] - net_in)
+    scale = max(float(np.max(np.abs(vol))), float(np.max(np.abs(bvol), initial=0)), 1e-300)
+    return float(defect.max() / scale)
 
 
 class Recorder:
@@ -596,6 +604,12 @@ class Recorder:
             stats=stats or {}, status=status, extra=extra or {},
             valve_c=stack(self.valve_c, (self.n_valves, 3)).reshape(n, self.n_valves, 3),
             series={k: stack(v, self.series_shapes[k]) for k, v in self.series.items()})
+
+    def mass_balance_error(self) -> float:
+        """:func:`mass_balance_error` of the states recorded so far."""
+        if not self.t:
+            return math.nan
+        return mass_balance_error(np.concatenate(self.vol), np.concatenate(self.bvol))
 
     def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
         res = self.result(status, events, stats, extra)

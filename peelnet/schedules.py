@@ -52,6 +52,10 @@ class Schedule:
     def values(self, ts, side: str = "right") -> np.ndarray:
         """Values at many times at once (saved states: one call per batch, not per time);
         equal to ``[self(t, side) for t in ts]``."""
+        ts = np.asarray(ts, float)
+        if ts.size <= 4:          # a few times (a start, a reached state): the scalar path
+            return np.array([table_value(self.times, self.left, self.right, float(t),
+                                         side == "left") for t in ts.ravel()]).reshape(ts.shape)
         return table_values(self.times, self.left, self.right, ts, side == "left")
 
     def max_abs(self, t_end=None) -> float:

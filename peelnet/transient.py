@@ -161,6 +161,53 @@ def empty_active(system) -> "object":
     return act
 
 
+class _StepperTemplate:
+    """What every :class:`Stepper` of one system starts from, computed once per system
+    (kept in ``System.memo``): schedule tables, breakpoints, the front and valve monitor,
+    the active-set layouts. A stepper takes copies of the arrays it changes."""
+
+    def __init__(self, sysm: System):
+        offs, times, left, right, is_fun = schedule_tables(sysm)
+        self.sched_parts = (offs, times, left, right, is_fun)
+        self.funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
+                     if isinstance(sysm.schedules[nm], Function)]
+        K = sysm.kern
+        self.dVJ = K.law_alpha[K.cell_law] * K.cell_w * K.law_pir2[K.cell_law]
+        n_ch = len(sysm.channels)
+        co = sysm.cell_offset
+        n_ev = max(16, 4 * n_ch + 8 * len(sysm.network.valves))
+        self.mon = S.Mon(
+            ch_off=co.copy(), z_end=np.array([sysm.network.edge(c)["length"]
+                                              for c in sysm.channels], dtype=float),
+            w_first=np.array([sysm.w[co[c]] for c in range(n_ch)], dtype=float),
+            w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
+            cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
+            f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
+            done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),
+            ev_kind=np.zeros(n_ev, np.int64), ev_elem=np.zeros(n_ev, np.int64),
+            **_valve_monitor(sysm))
+        self._empty = empty_active(sysm)
+        self._full = full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
+        # breakpoints and their jumps (a stepper that locates jumps of a callable
+        # rebuilds its own)
+        probe = Stepper.__new__(Stepper)
+        probe.system, probe._found = sysm, {}
+        bps = np.array(sorted(set(float(b) for b in breakpoints(sysm, -math.inf, math.inf))),
+                       dtype=float)
+        self.bps = (bps, np.array([probe._jumps_at(t) for t in bps], dtype=np.bool_))
+
+    def monitor(self):
+        """A fresh monitor (the read-only geometry shared, the state copied)."""
+        shared = ("ch_off", "z_end", "w_first", "w_last", "cell_z", "v_cell", "v_ctrl",
+                  "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul", "v_close", "v_open")
+        return self.mon._replace(**{k: v.copy() for k, v in self.mon._asdict().items()
+                                    if k not in shared})
+
+    def active(self, active_set: bool):
+        src = self._empty if active_set else self._full
+        return type(src)(*(a.copy() for a in src))
+
+
 class Stepper:
     """Drives :func:`peelnet.stepper.advance` on one :class:`System`.
 
@@ -188,33 +235,23 @@ class Stepper:
             sysm.memo["plan"] = make_plan_for(sysm)
         self.plan = sysm.memo["plan"]
         self.lin = make_lin_work(self.plan)
-        offs, times, left, right, is_fun = schedule_tables(sysm)
-        self._funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
-                      if isinstance(sysm.schedules[nm], Function)]
+        if "stepper" not in sysm.memo:
+            sysm.memo["stepper"] = _StepperTemplate(sysm)
+        tpl = sysm.memo["stepper"]
+        self._funs = tpl.funs
         self._found: dict = {b: set() for b, _ in self._funs}   # located jumps
         self.work = S.make_work(sysm, sysm.n_bnd)
         # storage derivatives until the first iteration matrix: those of the open law
-        K = sysm.kern
-        self.work.dVJ[:] = K.law_alpha[K.cell_law] * K.cell_w * K.law_pir2[K.cell_law]
-        self._sched_parts = (offs, times, left, right, is_fun)
+        self.work.dVJ[:] = tpl.dVJ
+        self._sched_parts = tpl.sched_parts
+        self._bps0 = tpl.bps
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
         self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
                            Vh=np.zeros((S.N_HIST - 1, nc)), Bh=np.zeros((S.N_HIST - 1, nb)))
         self.out = S.make_out(np.asarray(out_times, float), n_p, nc, nb)
         n_ch = len(sysm.channels)
-        co = sysm.cell_offset
-        n_ev = max(16, 4 * n_ch + 8 * len(sysm.network.valves))
-        self.mon = S.Mon(
-            ch_off=co.copy(), z_end=np.array([sysm.network.edge(c)["length"]
-                                              for c in sysm.channels], dtype=float),
-            w_first=np.array([sysm.w[co[c]] for c in range(n_ch)], dtype=float),
-            w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
-            cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
-            f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
-            done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),
-            ev_kind=np.zeros(n_ev, np.int64), ev_elem=np.zeros(n_ev, np.int64),
-            **_valve_monitor(sysm))
+        self.mon = tpl.monitor()
         o = self.options
         first = o.first_step if o.first_step is not None else \
             (1e-6 * t_end if math.isfinite(t_end) and t_end > 0 else 1e-9)
@@ -254,8 +291,7 @@ class Stepper:
         # filling from dry then stalls where its middle manifold wets (open bug, issue 12)
         io[IO.FINAL_BOOK] = 0 if len(self.system.clusters) else 1
         self.fo, self.io = fo, io
-        self.act = empty_active(sysm) if o.active_set else \
-            full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
+        self.act = tpl.active(o.active_set)
         self.st = np.zeros(len(ST))
         self.ist = np.zeros(len(IST), np.int64)
         self.cnt = np.zeros(len(CNT), np.int64)
@@ -272,11 +308,14 @@ class Stepper:
     def _rebuild_sched(self):
         sysm = self.system
         offs, times, left, right, is_fun = self._sched_parts
-        bps = set(float(b) for b in breakpoints(sysm, -math.inf, math.inf))
-        for b in self._found.values():
-            bps |= b
-        bps = np.array(sorted(bps), dtype=float)
-        jump = np.array([self._jumps_at(t) for t in bps], dtype=np.bool_)
+        if any(self._found.values()):
+            bps = set(self._bps0[0].tolist())
+            for b in self._found.values():
+                bps |= b
+            bps = np.array(sorted(bps), dtype=float)
+            jump = np.array([self._jumps_at(t) for t in bps], dtype=np.bool_)
+        else:                       # the system's own breakpoints (kept per system)
+            bps, jump = self._bps0
         self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
                              n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
 
@@ -414,7 +453,7 @@ class Stepper:
             if (y0[o:e] > pwet).any():
                 M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
         t_c = _time.perf_counter()
-        compiled = bool(S.advance.signatures)
+        compiled = bool(S.advance.overloads)   # (``signatures`` hashes every type: 0.1 ms)
         status = self.advance_to(t0)            # the consistent start (compiles once)
         if not compiled:
             self.compile_time = _time.perf_counter() - t_c
@@ -924,15 +963,21 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     return res
 
 
+_DEFAULT_OPTIONS = Options().check()
+_OPTION_NAMES = frozenset(f.name for f in _dc_fields(Options))
+
+
 def _options(options, run, overrides) -> Options:
     """Options from an explicit :class:`Options`, the run settings and keywords."""
-    base = options or Options()
+    if options is None and not overrides and not (run.keys() & _OPTION_NAMES):
+        return _DEFAULT_OPTIONS
+    base = options or _DEFAULT_OPTIONS
     kw = {f.name: getattr(base, f.name) for f in _dc_fields(Options)}
     # every run setting that is an option (a scene's jacobian, first_step, ...: with
     # only method, rtol and atol taken, simulate(scene) ran another Newton policy than
     # `peelnet run` of the same scene)
     for k in run:
-        if k in kw and (options is None or getattr(options, k) == getattr(Options(), k)):
+        if k in kw and (options is None or getattr(options, k) == getattr(_DEFAULT_OPTIONS, k)):
             kw[k] = run[k]
     unknown = set(overrides) - set(kw)
     if unknown:
@@ -960,8 +1005,12 @@ def _fine_times(net, cells, save, wanted, n_stored, memory_limit) -> np.ndarray:
 def _save_grid(save_at, t_end, to_si) -> np.ndarray:
     if save_at is None:
         return _default_save_times(0.0, t_end)
-    save = np.asarray([to_si(x, "time", "save_at") for x in np.atleast_1d(save_at)],
-                      dtype=float)
+    arr = np.asarray(save_at) if isinstance(save_at, (np.ndarray, list, tuple)) else None
+    if arr is not None and arr.dtype.kind in "fiu":     # plain numbers are seconds
+        save = arr.astype(float).reshape(-1)
+    else:
+        save = np.asarray([to_si(x, "time", "save_at") for x in np.atleast_1d(save_at)],
+                          dtype=float)
     if np.any(~np.isfinite(save)):
         raise ValueError("save_at: times must be finite")
     return np.unique(np.concatenate([[0.0, t_end], save[(save > 0) & (save < t_end)]]))
@@ -1043,8 +1092,7 @@ def _finish(stp: Stepper, rec: Recorder, status: str, t_wall0: float) -> Result:
     stats["wall_time"] = _time.perf_counter() - t_wall0
     stats["run_time"] = stats["wall_time"] - stats["compile_time"]
     stats["t_reached"] = stp.t
-    res = rec.result(status, stp.events(), stats)
-    stats["mass_balance_error"] = res.mass_balance_error() if res.t.size else math.nan
+    stats["mass_balance_error"] = rec.mass_balance_error()
     stats["volume_defect"] = _volume_defect(stp)
     return rec.finish(status, stp.events(), stats)
 

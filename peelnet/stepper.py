@@ -14,8 +14,12 @@ BDF2-5 do not guarantee it (measured instead, ``benchmarks/stress.py``).
 factors are kept across Newton iterations and steps -- refreshed when ``h_b`` has
 changed by more than ``DGMAX``, after ``MSBP`` steps, when the active set changed, or
 when the iteration fails to converge with it; a correction computed with an old
-``h_b`` is scaled by ``2 / (1 + h_b / h_b,J)``. Convergence is judged from the
-increments and their contraction rate (kept across steps).
+``h_b`` is scaled by ``2 / (1 + h_b / h_b,J)`` (contraction at most
+``|r - 1| / (r + 1)``, ``r = h_b / h_b,J``: ``tests/test_newton.py``). Convergence is
+judged from the increments and their contraction rate, measured within each solve (not
+kept across steps as in CVODE: the looser Newton that allows leaves a defect which the
+booking from fluxes amplifies by step / cell time; measured, 542 steps with 119 rejected
+against 314 with 3 on the 64-cell channel).
 
 **Exact mass balance under inexact Newton**: the stored volumes are *booked* from the
 fluxes of the last evaluated iterate, ``V_{n+1} = Vhist + h_b F`` for every cell, and
@@ -896,7 +900,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
     if not fresh:
         maxit = min(maxit, 4)          # a stale matrix gets a few tries, then a fresh one
     kappa = fo[FO.REINIT_TOL] if reinit else fo[FO.KAPPA]
-    crate = 1.0          # the rate is measured within each solve (not carried over)
+    crate = 1.0          # measured within each solve (see the module docstring)
     nold = 0.0
     y = Wk.y
     flush = fo[FO.FLUSH]

@@ -16,18 +16,30 @@ changed by more than ``DGMAX``, after ``MSBP`` steps, when the active set change
 when the iteration fails to converge with it; a correction computed with an old
 ``h_b`` is scaled by ``2 / (1 + h_b / h_b,J)`` (contraction at most
 ``|r - 1| / (r + 1)``, ``r = h_b / h_b,J``: ``tests/test_newton.py``). Convergence is
-judged from the increments and their contraction rate, measured within each solve (not
-kept across steps as in CVODE: the looser Newton that allows leaves a defect which the
-booking from fluxes amplifies by step / cell time; measured, 542 steps with 119 rejected
-against 314 with 3 on the 64-cell channel).
+judged from the increments and their contraction rate; under storage booking (below)
+the rate is kept across steps as in CVODE, under flux booking it is measured within
+each solve (the looser Newton a kept rate allows leaves a defect which booking from
+fluxes amplifies by step / cell time: 542 steps with 119 rejected against 314 with 3 on
+the 64-cell channel).
 
-**Exact mass balance under inexact Newton**: the stored volumes are *booked* from the
-fluxes of the last evaluated iterate, ``V_{n+1} = Vhist + h_b F`` for every cell, and
-the residual imbalance of every junction is booked into the cell of one of its peeling
-faces (or out through the boundary its manifolds reach). Boundary volumes are
-integrated with the same formula, so ``sum V - sum B`` is invariant to round-off
-whatever the Newton tolerance; the pressures then agree with the booked volumes to the
-Newton tolerance (reported as ``volume_defect``).
+**Exact mass balance under inexact Newton**, two ways (``Options.booking``):
+
+- *storage booking* (default where a prescribed pressure drives an edge and no manifold
+  cluster floats): every cell keeps the volume of its own accepted pressure; the
+  boundary flows are those of the last evaluated iterate moved along its Newton
+  increment, and the step's defect -- stored change minus boundary inflow summed over
+  the network, where the interior fluxes cancel -- is booked into the prescribed-
+  pressure boundaries in proportion to their flows. No residual beyond Newton's own
+  (CVODE's count: 646 residuals against 1065 on the 64-cell channel at rtol 1e-4).
+  A step that fails under it hands the next ``FLUX_STEPS`` steps to flux booking.
+- *flux booking*: the stored volumes are booked from the fluxes of the last evaluated
+  iterate, ``V_{n+1} = Vhist + h_b F`` for every cell, and the residual imbalance of
+  every junction is booked into the cell of one of its peeling faces (or out through
+  the boundary its manifolds reach); the pressures then agree with the booked volumes
+  to the Newton tolerance (reported as ``volume_defect``).
+
+Boundary volumes are integrated with the same formula either way, so ``sum V - sum B``
+is invariant to round-off whatever the Newton tolerance.
 
 **Outputs** are interpolated from the BDF polynomial of the step that passes them
 (volumes and boundary volumes with the same weights, so the mass balance holds exactly
@@ -56,7 +68,7 @@ import numpy as np
 
 from ._jit import as_struct, jit
 from .gap import law_eval
-from .kernels import assemble, assemble_step, schedule_value
+from .kernels import assemble, assemble_step, law_at, schedule_value
 from .linalg import back_substitute, factor, solve_nodes
 
 
@@ -70,17 +82,18 @@ def _layout(name, names):
 FO = _layout("FO", "RTOL ATOL DT_MAX DT_MIN SAFETY FAC_MAX FAC_MIN KAPPA FLUSH H_RESTART "
                    "P_WET FIXED DGMAX REINIT_TOL")
 #: integer options
-IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG FINAL_BOOK")
+IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG FINAL_BOOK "
+                   "STORE_BOOK")
 #: float loop state
 ST = _layout("ST", "T H H_KEEP ATOL_EFF PMAX FUN_T T_REQ LAST_ERR JAC_HB LAST_DX CRATE "
                    "UNBOOKED P_SCALE")
 #: integer loop state
 IST = _layout("IST", "NHIST JAC_VALID NEV ORDER CALL_STEPS FAIL_WHERE ACTIVE_CELLS KORD NSAME "
                      "NREJ_ROW ACT_VER JAC_VER JAC_STEP FUN_SIDE SIDE_REQ NEED_REINIT "
-                     "OUT_NEXT OUT_N")
+                     "OUT_NEXT OUT_N STORE_NOW FLUX_LEFT")
 #: statistics
 CNT = _layout("CNT", "STEPS REJECTED NEWTON NJAC NFAC NRES NFAIL NBREACH ORD1 ORD2 ORD3 ORD4 "
-                     "ORD5 NREINIT REINIT_FAIL FULL_SET NINTERP")
+                     "ORD5 NREINIT REINIT_FAIL FULL_SET NINTERP NSTORE")
 
 #: status codes of :func:`advance`
 Status = _layout("Status", "DONE NEED_BC BUDGET FAIL_STEP FAIL_NONFINITE EVENTS_FULL OUT_FULL")
@@ -118,9 +131,9 @@ FRONT_REL = 0.03
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
                            "R", "dx", "y", "ypred", "err", "Vhist", "scale", "ydot",
-                           "funvals", "bvals", "bnew", "dVJ", "dVcJ", "inc"])
+                           "funvals", "bvals", "bnew", "dVJ", "dVcJ", "inc", "bq"])
 Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir", "bps",
-                             "bp_jump"])
+                             "bp_jump", "bk_ok"])
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
 #: interpolated outputs: all requested times, and a buffer of rows (time, pressures,
 #: booked volumes, boundary volumes) drained by the driver
@@ -147,7 +160,7 @@ def make_work(system, n_fun_vals: int) -> Work:
                 cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
                 ypred=z(n_p), err=z(n_p), Vhist=z(K.n_cells), scale=z(n_p), ydot=z(n_p),
                 funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd),
-                dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p))
+                dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p), bq=z(system.n_bnd))
 
 
 def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
@@ -901,6 +914,8 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
         maxit = min(maxit, 4)          # a stale matrix gets a few tries, then a fresh one
     kappa = fo[FO.REINIT_TOL] if reinit else fo[FO.KAPPA]
     crate = 1.0          # measured within each solve (see the module docstring)
+    if ist[IST.STORE_NOW] != 0 and not fresh and not reinit and st[ST.CRATE] > 0.0:
+        crate = st[ST.CRATE]
     nold = 0.0
     y = Wk.y
     flush = fo[FO.FLUSH]
@@ -966,8 +981,8 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             # beside open faces (the README valve slam took 20 000 steps per ms).
             # They must be volumes the area law can hold (above the floor): an outflow
             # overestimated by the Newton error could book a squeezed cell below it.
-            ok_prev = reinit or _bookable(K, LP, A, Wk, n_p, False)
-            if io[IO.FINAL_BOOK] == 0:
+            ok_prev = reinit or ist[IST.STORE_NOW] != 0 or _bookable(K, LP, A, Wk, n_p, False)
+            if io[IO.FINAL_BOOK] == 0 or ist[IST.STORE_NOW] != 0:
                 if ok_prev:
                     st[ST.CRATE] = crate
                     return 0
@@ -1154,6 +1169,124 @@ def _pressure_of_volume(K, i, v, pc):
 
 
 @jit
+def _volume_of_pressure(K, i, p, pc):
+    """Stored volume of cell ``i`` at pressure ``p`` under control pressure ``pc`` and
+    its derivative in ``p`` (the area law alone; the inverse of
+    :func:`_pressure_of_volume`)."""
+    l = K.cell_law[i]
+    X = K.law_U0[l] + K.law_alpha[l] * p - K.cell_beta[i] * pc
+    Uc = K.law_Uc[l]
+    Ul = K.law_Ul[l]
+    wa = K.cell_w[i] * K.law_pir2[l]
+    if X >= Uc:
+        return X * wa, K.law_alpha[l] * wa
+    if Ul > 0.0:
+        D = Uc - Ul
+        w = D * D / (2.0 * D - (X - Ul))
+        return (Ul + w) * wa, K.law_alpha[l] * (w / D) * (w / D) * wa
+    r = Uc / (2.0 * Uc - X)
+    return Uc * r * wa, K.law_alpha[l] * r * r * wa
+
+
+@jit
+def _bflux_step(K, A, Wk, n_p):
+    """``Wk.bq`` = the boundary flows of ``Wk.bflux`` (last evaluated iterate) plus
+    their change along the last Newton increment ``Wk.dx`` (first order)."""
+    for b in range(Wk.bq.size):
+        Wk.bq[b] = Wk.bflux[b]
+    nc = K.n_cells
+    for kf in range(A.nf[0]):
+        f = A.faces[kf]
+        bl = K.face_bL[f]
+        br = K.face_bR[f]
+        if bl < 0 and br < 0:
+            continue
+        L = K.face_L[f]
+        R = K.face_R[f]
+        l = K.face_law[f]
+        if l < 0:
+            dqL = K.face_cond[f]
+            dqR = -dqL
+        else:
+            c = K.face_ctrl[f]
+            pc = Wk.P[c] if c >= 0 else 0.0
+            d = K.face_d[f]
+            if K.face_cL[f] >= 0:
+                gL = Wk.cG[K.face_cL[f]]
+            else:
+                gL = law_at(K, l, Wk.P[L], pc, K.face_beta[f])[3]
+            if K.face_cR[f] >= 0:
+                gR = Wk.cG[K.face_cR[f]]
+            else:
+                gR = law_at(K, l, Wk.P[R], pc, K.face_beta[f])[3]
+            dqL = K.law_k[l] * gL / d
+            dqR = -K.law_k[l] * gR / d
+        dq = 0.0
+        if L < n_p:
+            dq += dqL * Wk.dx[L]
+        if R < n_p:
+            dq += dqR * Wk.dx[R]
+        if bl >= 0:
+            Wk.bq[bl] += dq
+        if br >= 0:
+            Wk.bq[br] -= dq
+
+
+@jit
+def _book_storage(K, S, A, Wk, hb, n_p):
+    """Storage booking of the accepted step, if the prescribed-pressure boundaries can
+    carry its Newton defect: every cell keeps the volume of its own accepted pressure,
+    the boundary flows are those of the last evaluated iterate moved along its Newton
+    increment (``Wk.bnew`` updated), and the defect left -- stored change minus boundary
+    inflow, summed over the network (the interior fluxes cancel, so it is not amplified
+    by step / cell time as each cell's residual is) -- is booked into those boundaries
+    (``S.bk_ok``) in proportion to their flows. Returns 1; or 0, with ``Wk.V`` and
+    ``Wk.bnew`` left for flux booking (:func:`_book`), where those boundaries carry no
+    flow (a region that keeps its fluid: it keeps it to round-off)."""
+    n_ch = K.ch_off.size - 1
+    dv = 0.0
+    for ch in range(n_ch):
+        o = K.ch_off[ch]
+        n = K.ch_off[ch + 1] - o
+        for i in range(o, o + n):
+            if A.lo[ch] <= i - o < A.hi[ch]:
+                c = K.cell_ctrl[i]
+                pc = 0.0
+                if c >= 0:
+                    pc = Wk.y[c] if c < n_p else Wk.P[c]
+                v = _volume_of_pressure(K, i, Wk.y[i], pc)[0]
+            else:
+                v = K.cell_Vdry[i]
+            Wk.err[i] = v                   # (scratch until the error estimate)
+            dv += v - Wk.Vhist[i]
+    _bflux_step(K, A, Wk, n_p)
+    db = 0.0
+    wsum = 0.0
+    for b in range(Wk.bnew.size):
+        if b < S.n_dir:
+            db += hb * Wk.bq[b]
+            if S.bk_ok[b] == 1:
+                wsum += abs(Wk.bq[b])
+        else:
+            db += hb * Wk.q[b - S.n_dir]
+    d = dv - db
+    if not wsum > 0.0:
+        for b in range(Wk.bq.size):
+            Wk.bq[b] = Wk.bflux[b]          # the flows ``Wk.bnew`` holds
+        return 0
+    for i in range(K.n_cells):
+        Wk.V[i] = Wk.err[i]
+    for b in range(S.n_dir):
+        Wk.bnew[b] += hb * (Wk.bq[b] - Wk.bflux[b])
+        if S.bk_ok[b] == 1:
+            Wk.bnew[b] += d * (abs(Wk.bq[b]) / wsum)
+    return 1
+
+
+#: steps flux-booked after a storage-booked step failed
+FLUX_STEPS = 20
+
+@jit
 def _project_cells(K, A, Wk, n_p):
     """Cell pressures of the accepted state from its booked volumes: the exact inverse
     of the area law at the accepted control pressures. Pressures and volumes of cells
@@ -1337,6 +1470,7 @@ def _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p):
     for i in range(nc):
         Wk.Vhist[i] = Hi.Vh[0, i]
     _set_scale(K, Wk, Wk.y, Hi.Vh[0], st[ST.ATOL_EFF], fo[FO.RTOL], n_p, False)
+    ist[IST.STORE_NOW] = 0
     for _ in range(MAX_BREACH):
         code = _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, 0.0, 1.0, n_p, True, True, 1.0)
         # a node that now has a pressure opens its channels' end cells: balance again
@@ -1492,6 +1626,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             Wk.P[i] = Y[0, i]
         ist[IST.ACTIVE_CELLS] = _set_active(K, A, Wk.P, io, ist)
         # -- Newton (redone on a wider active set if the step reached its edge) ------------
+        ist[IST.STORE_NOW] = io[IO.STORE_BOOK] if ist[IST.FLUX_LEFT] == 0 else 0
         fail = 0
         for attempt in range(MAX_BREACH + 2):
             fail = _solve_step(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, n_p, cfe)
@@ -1511,6 +1646,10 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 ist[IST.ACT_VER] += 1
                 _build_faces(K, A)
         if fail != 0:
+            if ist[IST.STORE_NOW] != 0:
+                # a storage-booked step that fails: the next FLUX_STEPS steps are
+                # flux-booked with the tight Newton (dry junctions, slammed valves)
+                ist[IST.FLUX_LEFT] = FLUX_STEPS
             cnt[CNT.NFAIL] += 1
             cnt[CNT.REJECTED] += 1
             ist[IST.JAC_VALID] = 0
@@ -1525,7 +1664,21 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             # a flow inlet delivers exactly its prescribed rate; what its node's Newton
             # residual leaves unbalanced is booked into the network by _book
             Wk.bnew[b] = acc + hb * (Wk.bflux[b] if b < S.n_dir else Wk.q[b - S.n_dir])
-        _book(K, LP, A, Wk, st, n_p)
+        booked = False
+        if ist[IST.STORE_NOW] != 0:
+            booked = _book_storage(K, S, A, Wk, hb, n_p) == 1
+            if not booked:
+                # the boundary flows are too small to carry the defect (a region that
+                # keeps its fluid): book from the fluxes of the accepted state itself
+                for i in range(n_p):
+                    Wk.P[i] = Wk.y[i]
+                assemble_step(K, A, Wk.P, Wk.q, False, hb, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
+                              Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+                cnt[CNT.NRES] += 1
+                for b in range(S.n_dir):
+                    Wk.bnew[b] += hb * (Wk.bflux[b] - Wk.bq[b])
+        if not booked:
+            _book(K, LP, A, Wk, st, n_p)
         # -- local error: cells on their volumes, nodes on pressure ---------------------
         _set_scale(K, Wk, Y[0], Vh[0], atol, rtol, n_p, True)
         if nh >= 2:
@@ -1580,6 +1733,10 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 ist[IST.NSAME] = 0
             continue
         ist[IST.NREJ_ROW] = 0
+        if booked:
+            cnt[CNT.NSTORE] += 1
+        if ist[IST.FLUX_LEFT] > 0:
+            ist[IST.FLUX_LEFT] -= 1
         # -- order for the next step (variable-order BDF only) ---------------------------------
         kn = k
         fac = fo[FO.FAC_MAX] if en == 0.0 else \

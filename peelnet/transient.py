@@ -91,6 +91,15 @@ class Options:
     jump_fraction : float
         A callable boundary value that changes by more than this fraction of its scale
         across a step is searched for a jump (bisection on the callable).
+    booking : {"storage", "flux"}
+        How a step keeps the mass balance exact under an inexact Newton (see
+        :mod:`peelnet.stepper`). ``"storage"`` (default, where a prescribed pressure
+        drives an edge and no manifold cluster floats): cells keep the volumes of their
+        pressures and the step's small global defect goes into the prescribed-pressure
+        boundaries; Newton then runs as CVODE's (rate kept across steps, no extra
+        residual per step). ``"flux"``: volumes booked from the fluxes of the converged
+        iterate (one more residual per step, a tight Newton); also used for 20 steps
+        after a storage-booked step fails, and for steps whose boundary flows are zero.
     """
 
     method: str = "bdf"
@@ -111,10 +120,13 @@ class Options:
     active_set: bool = True
     buffer_cells: int = 2
     jump_fraction: float = JUMP_FRACTION
+    booking: str = "storage"
 
     def check(self):
         if self.method not in S.METHODS:
             raise ValueError(f"method must be one of {sorted(S.METHODS)}, got {self.method!r}")
+        if self.booking not in ("storage", "flux"):
+            raise ValueError(f"booking must be 'storage' or 'flux', got {self.booking!r}")
         if self.jacobian not in ("fresh", "reuse"):
             raise ValueError(f"jacobian must be 'fresh' or 'reuse', got {self.jacobian!r}")
         for name in ("rtol", "newton_tol", "wet_fraction", "dgmax", "jump_fraction"):
@@ -186,6 +198,11 @@ class _StepperTemplate:
             done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),
             ev_kind=np.zeros(n_ev, np.int64), ev_elem=np.zeros(n_ev, np.int64),
             **_valve_monitor(sysm))
+        # boundaries that can take a step's Newton defect: prescribed pressures with an
+        # edge (a pure valve control drives no flow)
+        g = sysm.network.graph
+        self.bk_ok = np.array([1 if (b < len(sysm.dirichlet) and g.degree(nm) > 0) else 0
+                               for b, nm in enumerate(sysm.boundaries)], dtype=np.int64)
         self._empty = empty_active(sysm)
         self._full = full_active(sysm.cell_offset, len(sysm.free_nodes), sysm.n_faces)
         # breakpoints and their jumps (a stepper that locates jumps of a callable
@@ -245,6 +262,7 @@ class Stepper:
         self.work.dVJ[:] = tpl.dVJ
         self._sched_parts = tpl.sched_parts
         self._bps0 = tpl.bps
+        self._bk_ok = tpl.bk_ok
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
         self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
@@ -290,6 +308,11 @@ class Stepper:
         # 19646). With floating manifold clusters it is off: there a two-stage ladder
         # filling from dry then stalls where its middle manifold wets (open bug, issue 12)
         io[IO.FINAL_BOOK] = 0 if len(self.system.clusters) else 1
+        # storage booking (stepper._book_storage) where a prescribed pressure on an edge
+        # can take the steps' Newton defect; not with floating manifold clusters (there
+        # the two-stage ladder from dry failed with it, tests/test_robustness.py)
+        if o.booking == "storage" and self.sched.bk_ok.any() and not len(self.system.clusters):
+            io[IO.STORE_BOOK] = 1
         self.fo, self.io = fo, io
         self.act = tpl.active(o.active_set)
         self.st = np.zeros(len(ST))
@@ -317,7 +340,8 @@ class Stepper:
         else:                       # the system's own breakpoints (kept per system)
             bps, jump = self._bps0
         self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
-                             n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump)
+                             n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump,
+                             bk_ok=self._bk_ok)
 
     def _jumps_at(self, t):
         for b, nm in enumerate(self.system.boundaries):
@@ -566,6 +590,8 @@ class Stepper:
                 "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,
+                "booking": "storage" if self.io[IO.STORE_BOOK] else "flux",
+                "storage_booked_steps": int(c[CNT.NSTORE]),
                 "rtol": float(self.fo[FO.RTOL]), "atol": float(self.st[ST.ATOL_EFF]),
                 "pressure_scale": float(self.p_scale),
                 "unbooked_volume": float(self.st[ST.UNBOOKED])}

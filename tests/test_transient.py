@@ -293,3 +293,66 @@ def test_nearly_equal_save_times_keep_mass_exact(method):
     k = np.searchsorted(res.t, t)
     np.testing.assert_allclose(res.pressure("c")[k], ref.pressure("c")[1:-1],
                                atol=1e-6 * 3e4)
+
+
+# ------------------------------------------------------------------------ bookings
+def _dry_channel():
+    net = pn.Network(viscosity=1e-3, contact_gap=1e-13)
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=50e-3, **CH)
+    return net
+
+
+@pytest.mark.parametrize("rtol", [1e-3, 1e-5])
+def test_storage_and_flux_booking_agree(rtol):
+    """The two ways of keeping the books exact under inexact Newton give the same run to
+    its tolerance. Their inflow volumes differ by the Newton defects they book (of order
+    rtol): measured 3.8e-5, 2.1e-6, 6.1e-7, 9.5e-8 of the final inflow at rtol 1e-3 ..
+    1e-6 (64 cells, 30 kPa into the dry 50 mm channel), so 0.1 rtol bounds it with room.
+    Storage booking needs no residual beyond Newton's (measured 1.3-2.7 residuals per
+    step against 3.0-4.3)."""
+    net = _dry_channel()
+    st = pn.simulate(net, 0.3, cells=64, rtol=rtol, booking="storage")
+    fx = pn.simulate(net, 0.3, cells=64, rtol=rtol, booking="flux")
+    assert st.stats["booking"] == "storage" and fx.stats["booking"] == "flux"
+    assert st.stats["storage_booked_steps"] > 0.9 * st.stats["steps"]
+    assert fx.stats["storage_booked_steps"] == 0
+    for r in (st, fx):
+        assert r.mass_balance_error() < 1e-12
+    a, b = st.boundary_volume("in"), fx.boundary_volume("in")
+    assert np.max(np.abs(a - b)) < 0.1 * rtol * b[-1]
+    # the cells sit on the volumes of their own pressures
+    assert st.stats["volume_defect"] < 1e-14
+    per_step = {k: r.stats["residuals"] / r.stats["steps"] for k, r in (("s", st), ("f", fx))}
+    assert per_step["s"] < per_step["f"] - 1.0
+
+
+def test_storage_booking_only_where_a_pressure_boundary_takes_the_defect():
+    """A pump into a sealed channel has no prescribed pressure to take a step's defect,
+    a floating manifold cluster none it reaches from every part: both flux-book."""
+    net = pn.Network()
+    net.add_inlet("pump", flow="0.5 uL/s")
+    net.add_junction("end")
+    net.add_channel("c", "pump", "end", length=50e-3, **CH)
+    res = pn.simulate(net, 0.2, cells=16, booking="storage")
+    assert res.stats["booking"] == "flux" and res.stats["storage_booked_steps"] == 0
+    np.testing.assert_allclose(res.boundary_volume("pump"), 5e-10 * res.t, rtol=1e-12)
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    for j in ("a0", "a1"):
+        net.add_junction(j)
+    net.add_channel("c0", "in", "a0", length=10e-3, **CH)
+    net.add_channel("c1", "in", "a1", length=10e-3, **CH)
+    net.add_manifold("m", "a0", "a1", length=1e-3, radius=1e-3)
+    net.add_channel("d0", "a0", "out", length=10e-3, **CH)
+    net.add_channel("d1", "a1", "out", length=10e-3, **CH)
+    res = pn.simulate(net, 0.05, cells=8)
+    assert res.stats["booking"] == "flux"
+    assert res.mass_balance_error() < 1e-9
+
+
+def test_booking_option_is_checked():
+    with pytest.raises(ValueError, match="booking must be 'storage' or 'flux', got 'volume'"):
+        pn.simulate(_dry_channel(), 0.01, booking="volume")

@@ -118,7 +118,8 @@ def cmd_info(args) -> int:
     print("nodes: " + ", ".join(f"{v} {k}{'s' if v > 1 else ''}" for k, v in kinds.items()))
     chans, mans = net.channels, net.manifolds
     print(f"edges: {len(chans)} peeling channels (total length "
-          f"{sum(net.edge(c)['length'] for c in chans) * 1e3:.4g} mm), {len(mans)} manifolds")
+          f"{sum(net.edge(c)['length'] for c in chans) * 1e3:.4g} mm), {len(mans)} manifolds"
+          + (f", {len(net.check_valves)} check valves" if net.check_valves else ""))
     if net.valves:
         print(f"valves: {len(net.valves)} ({', '.join(list(net.valves)[:6])}"
               f"{' ...' if len(net.valves) > 6 else ''})")

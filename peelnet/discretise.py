@@ -6,8 +6,8 @@ its start node to its end node), then the node pressures that are not prescribed
 
 Every pressure the kernels read is addressed by a *slot* in the extended vector
 ``P = [pressure unknowns | prescribed boundary pressures]``. A face joins two slots and
-carries either a peeling-channel law (Kirchhoff flux) or a linear conductance
-(manifold). A sealed channel end (a junction with only that channel) has no unknown and
+has a kind (:mod:`peelnet.faces`): a peeling-channel law (Kirchhoff flux), a linear
+conductance (manifold) or a one-way ramp (check valve). A sealed channel end (a junction with only that channel) has no unknown and
 no face: its flux is exactly zero and its pressure is that of the end cell.
 
 A :class:`System` is plain, immutable data; it holds no state of a run.
@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import NetworkError
+from .faces import CHECK, LINEAR, PEEL
 from .gap import GapLaw
 from .schedules import Function, Schedule
 
@@ -39,6 +40,9 @@ Kern = namedtuple("Kern", [
     # faces
     "face_L", "face_R", "face_d", "face_law", "face_cond", "face_beta", "face_ctrl",
     "face_cL", "face_cR", "face_bL", "face_bR",
+    # face kind (faces.PEEL / LINEAR / CHECK; face_law >= 0 exactly for PEEL) and the
+    # check valves' cracking pressure and smoothing band (Pa)
+    "face_kind", "face_crack", "face_band",
     # sources (flow-controlled inlets): row of the node unknown, index into q values
     "src_row",
     # Jacobian positions in the CSR data array
@@ -46,6 +50,9 @@ Kern = namedtuple("Kern", [
     # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), and
     # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
     "node_law", "node_face_off", "node_face",
+    # free nodes whose Newton iterates are projected between their neighbours' pressures
+    # (joined by peeling channels and check valves only): their faces, CSR-like
+    "node_clip_off", "node_clip",
     # channel structure for the active set: cell offsets, first face, whether the start /
     # end has a node face, channels that stay fully active (valves, pre-wet), the P slots
     # of the end nodes (-1: sealed) and their free-node index (-1: prescribed or sealed)
@@ -443,6 +450,7 @@ def _discretise(net, cells) -> System:
     g = net.graph
     chans = net.channels
     mans = net.manifolds
+    cvs = net.check_valves
 
     def cell_spec(name):
         if isinstance(cells, dict):
@@ -530,6 +538,7 @@ def _discretise(net, cells) -> System:
         flaw += [c] * k
         fcond += [0.0] * k
         edge_faces[ch] = (first, len(fL) - 1)
+    n_peel = len(fL)
     for m in mans:
         u, v = net.ends(m)
         if m in pruned_edges:
@@ -538,7 +547,20 @@ def _discretise(net, cells) -> System:
         edge_faces[m] = (len(fL), len(fL))
         fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(net.edge(m)["length"])
         flaw.append(-1); fcond.append(net.manifold_conductance(m)); fcL.append(-1); fcR.append(-1)
+    fkind = [PEEL] * n_peel + [LINEAR] * (len(fL) - n_peel)
+    fcrack = [0.0] * len(fL)
+    fband = [0.0] * len(fL)
+    for cv in cvs:
+        u, v = net.ends(cv)
+        d = net.edge(cv)
+        edge_faces[cv] = (len(fL), len(fL))
+        fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(0.0)
+        flaw.append(-1); fcond.append(d["conductance"]); fcL.append(-1); fcR.append(-1)
+        fkind.append(CHECK); fcrack.append(d["cracking_pressure"]); fband.append(d["band"])
     n_faces = len(fL)
+    face_kind = np.array(fkind, dtype=np.int64)
+    # (the node-to-node analyses below are those of linear manifolds only)
+    lin_mark = np.where(face_kind == LINEAR, -1, 0).astype(np.int64)
     face_L = np.array(fL, dtype=np.int64)
     face_R = np.array(fR, dtype=np.int64)
     face_beta = np.zeros(n_faces)
@@ -625,14 +647,18 @@ def _discretise(net, cells) -> System:
     # of its first channel (see stepper._newton); a node on a manifold, a plain update.
     node_law = np.full(len(free_nodes), -1, dtype=np.int64)
     has_linear = np.zeros(len(free_nodes), dtype=bool)
+    on_manifold = np.zeros(len(free_nodes), dtype=bool)
     for f in range(n_faces):
         for slot in (fL[f], fR[f]):
             j = slot - n_cells
             if 0 <= j < len(free_nodes):
                 if flaw[f] < 0:
-                    has_linear[j] = True
+                    has_linear[j] = True           # (always in the active set)
+                    on_manifold[j] |= fkind[f] == LINEAR
                 elif node_law[j] < 0:
                     node_law[j] = flaw[f]
+    # a node between check valves and peeling channels takes its update in the channels'
+    # potential too: while its valves are closed their leak is all it sees besides them
     node_law[has_linear] = -1
     nf_lists = [[] for _ in free_nodes]
     for f in range(n_faces):
@@ -645,6 +671,21 @@ def _discretise(net, cells) -> System:
     node_face_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
     node_face_off[1:] = np.cumsum([len(x) for x in nf_lists])
     node_face = np.array([f for x in nf_lists for f in x], dtype=np.int64)
+    # free nodes joined only by peeling channels and check valves: every face flux has
+    # the sign of its pressure drop (and vanishes with it), so the balanced pressure lies
+    # between the neighbours' (the stepper projects Newton iterates there); their faces
+    clip_lists = [[] for _ in free_nodes]
+    clip_ok = [True] * len(free_nodes)
+    for f in range(n_faces):
+        for slot in (fL[f], fR[f]):
+            j = slot - n_cells
+            if 0 <= j < len(free_nodes):
+                clip_ok[j] = clip_ok[j] and fkind[f] != LINEAR
+                clip_lists[j].append(f)
+    clip_lists = [x if ok else [] for x, ok in zip(clip_lists, clip_ok)]
+    node_clip_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
+    node_clip_off[1:] = np.cumsum([len(x) for x in clip_lists])
+    node_clip = np.array([f for x in clip_lists for f in x], dtype=np.int64)
 
     # ---- channel structure (active set) ---------------------------------------------
     n_ch = len(chans)
@@ -673,12 +714,11 @@ def _discretise(net, cells) -> System:
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
     face_cond_a = np.array(fcond, dtype=float)
-    node_bk_dir = _manifold_drains(face_L, face_R, np.array(flaw, dtype=np.int64), n_cells,
-                                   n_p, face_bL, face_bR)
+    node_bk_dir = _manifold_drains(face_L, face_R, lin_mark, n_cells, n_p, face_bL, face_bR)
     node_src = np.zeros(len(free_nodes), dtype=np.int64)
     node_src[src_row - n_cells] = 1
-    clusters, clu_faces = floating_clusters(face_L, face_R, np.array(flaw, dtype=np.int64),
-                                            face_cond_a, n_cells, n_p)
+    clusters, clu_faces = floating_clusters(face_L, face_R, lin_mark, face_cond_a, n_cells,
+                                            n_p)
 
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
@@ -690,9 +730,12 @@ def _discretise(net, cells) -> System:
         face_L=face_L, face_R=face_R, face_d=np.array(fd, dtype=float),
         face_law=np.array(flaw, dtype=np.int64), face_cond=face_cond_a,
         face_beta=face_beta, face_ctrl=face_ctrl, face_cL=fcL_a, face_cR=fcR_a,
-        face_bL=face_bL, face_bR=face_bR, src_row=src_row,
+        face_bL=face_bL, face_bR=face_bR, face_kind=face_kind,
+        face_crack=np.array(fcrack, dtype=float), face_band=np.array(fband, dtype=float),
+        src_row=src_row,
         cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
-        node_face_off=node_face_off, node_face=node_face,
+        node_face_off=node_face_off, node_face=node_face, node_clip_off=node_clip_off,
+        node_clip=node_clip,
         ch_off=np.asarray(cell_offset, dtype=np.int64), ch_face0=ch_face0, ch_hasu=ch_hasu,
         ch_hasv=ch_hasv, ch_fixed=ch_fixed, ch_uslot=ch_uslot, ch_vslot=ch_vslot,
         ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,

@@ -8,8 +8,9 @@ pressures) and flow-inlet rates ``q``:
 * ``bflux`` -- flow into the network through every boundary node (m^3/s);
 * and, when ``want_jac``, the CSR data of ``dF/dy`` and ``dV/dy``.
 
-Face fluxes are Kirchhoff differences ``(Phi(P_L) - Phi(P_R)) / d``: monotone, exact in
-steady state and able to start a dry front. Kernels are module-level, take every array
+Peeling faces carry Kirchhoff differences ``(Phi(P_L) - Phi(P_R)) / d``: monotone, exact
+in steady state and able to start a dry front; every other face (manifold, check valve)
+the flux of its kind from :func:`peelnet.faces.edge_flux`. Kernels are module-level, take every array
 they touch and never raise; :func:`assemble_ref` is their numpy twin.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import jit
+from .faces import edge_flux, edge_flux_ref
 from .gap import law_eval, law_eval_leak, law_eval_ref
 
 __all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value"]
@@ -65,10 +67,9 @@ def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
         R = K.face_R[f]
         l = K.face_law[f]
         if l < 0:
-            cond = K.face_cond[f]
-            flux = cond * (P[L] - P[R])
-            dqL = cond
-            dqR = -cond
+            flux, dqL = edge_flux(K.face_kind[f], K.face_cond[f], P[L] - P[R],
+                                  K.face_crack[f], K.face_band[f])
+            dqR = -dqL
             dqc = 0.0
         else:
             kc = K.law_k[l]
@@ -143,7 +144,8 @@ def boundary_flux(K, P, bflux):
         R = K.face_R[f]
         l = K.face_law[f]
         if l < 0:
-            flux = K.face_cond[f] * (P[L] - P[R])
+            flux = edge_flux(K.face_kind[f], K.face_cond[f], P[L] - P[R], K.face_crack[f],
+                             K.face_band[f])[0]
         else:
             c = K.face_ctrl[f]
             pc = P[c] if c >= 0 else 0.0
@@ -164,7 +166,8 @@ def face_fluxes(K, P, out):
         R = K.face_R[f]
         l = K.face_law[f]
         if l < 0:
-            out[f] = K.face_cond[f] * (P[L] - P[R])
+            out[f] = edge_flux(K.face_kind[f], K.face_cond[f], P[L] - P[R], K.face_crack[f],
+                               K.face_band[f])[0]
         else:
             c = K.face_ctrl[f]
             pc = P[c] if c >= 0 else 0.0
@@ -243,9 +246,10 @@ def assemble_ref(K, P, q, nnz):
     dqL = np.zeros(L.size)
     dqR = np.zeros(L.size)
     dqc = np.zeros(L.size)
-    flux[lin] = K.face_cond[lin] * (P[L[lin]] - P[R[lin]])
-    dqL[lin] = K.face_cond[lin]
-    dqR[lin] = -K.face_cond[lin]
+    flux[lin], dqL[lin] = edge_flux_ref(K.face_kind[lin], K.face_cond[lin],
+                                        P[L[lin]] - P[R[lin]], K.face_crack[lin],
+                                        K.face_band[lin])
+    dqR[lin] = -dqL[lin]
     pk = ~lin
     if np.any(pk):
         ll = fl[pk]
@@ -350,10 +354,9 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
                 Jd[fp[f, 3]] += b
             continue
         if l < 0:
-            cond = K.face_cond[f]
-            flux = cond * (P[L] - P[Rr])
-            dqL = cond
-            dqR = -cond
+            flux, dqL = edge_flux(K.face_kind[f], K.face_cond[f], P[L] - P[Rr],
+                                  K.face_crack[f], K.face_band[f])
+            dqR = -dqL
             dqc = 0.0
         else:
             kc = K.law_k[l]

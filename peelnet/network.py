@@ -1,7 +1,7 @@
 """Build peeling networks over a ``networkx.MultiDiGraph``.
 
 Nodes are boundaries (pressure or flow inlets, outlets) and junctions; edges are peeling
-channels and hollow manifolds, keyed by their unique name. Every ``add_*`` call checks
+channels, hollow manifolds and check valves, keyed by their unique name. Every ``add_*`` call checks
 its own arguments at once and raises :class:`~peelnet.errors.NetworkError` naming the
 item; :meth:`Network.validate` checks the whole graph (connectivity to a pressure
 boundary) before a solve. Quantities are SI floats, pint quantities or strings with units.
@@ -24,7 +24,7 @@ from .units import check_number, to_si
 __all__ = ["Network", "NODE_KINDS", "EDGE_KINDS"]
 
 NODE_KINDS = ("inlet", "outlet", "junction")
-EDGE_KINDS = ("channel", "manifold")
+EDGE_KINDS = ("channel", "manifold", "check_valve")
 
 
 def _err(msg):
@@ -95,6 +95,10 @@ class Network:
     @property
     def manifolds(self) -> list[str]:
         return [e for e in self._edges if self.edge(e)["kind"] == "manifold"]
+
+    @property
+    def check_valves(self) -> list[str]:
+        return [e for e in self._edges if self.edge(e)["kind"] == "check_valve"]
 
     def node(self, name: str) -> dict:
         """Attributes of node ``name``."""
@@ -272,6 +276,30 @@ class Network:
         self._g.add_edge(u, v, key=name, kind="manifold", length=L, radius=R)
         self._edges[name] = (u, v)
 
+    def add_check_valve(self, name: str, u: str, v: str, *, conductance,
+                        cracking_pressure=0.0, band=None) -> None:
+        """Add a check valve from node ``u`` to node ``v``: one-way flow, no storage.
+
+        The flow from ``u`` to ``v`` is ``G max(p_u - p_v - p_crack, 0)``: exactly so
+        outside ``0 < p_u - p_v - p_crack < band``, C1-smoothed (a cubic, at most
+        ``4 G band / 27`` below) inside it; a valve passes nothing below its cracking
+        pressure but a leak of ``1e-12 G (p_u - p_v)`` (see :mod:`peelnet.faces`).
+
+        Parameters
+        ----------
+        conductance : float or quantity
+            ``G``, the open conductance (m^3/(Pa s); e.g. ``"1e-12 m^3/(Pa*s)"``).
+        cracking_pressure : float or quantity
+            Pressure drop at which the valve opens (Pa, >= 0).
+        band : float or quantity, optional
+            Width of the smoothing band above the cracking pressure (Pa); default
+            :data:`peelnet.check_valve.DEFAULT_BAND` (1 Pa); 0 is the bare ramp.
+        """
+        from .check_valve import DEFAULT_BAND, add_check_valve
+
+        add_check_valve(self, name, u, v, conductance, cracking_pressure,
+                        DEFAULT_BAND if band is None else band)
+
     def add_valve(self, name: str, channel: str, span, control: str, coupling,
                   leak_gap=None, footprint: str = "cosine") -> None:
         """Add a pressure-coupled valve on a span of a peeling channel.
@@ -341,6 +369,16 @@ class Network:
         d = self.edge(name)
         return math.pi * d["radius"] ** 4 / (8.0 * self.viscosity * d["length"])
 
+    def conductance(self, name: str) -> float:
+        """Conductance (m^3/(Pa s)) of a manifold, or the open one of a check valve."""
+        d = self.edge(name)
+        if d["kind"] == "manifold":
+            return self.manifold_conductance(name)
+        if d["kind"] == "check_valve":
+            return d["conductance"]
+        raise NetworkError(f"edge {name!r} is a peeling channel: its conductance follows "
+                           f"its pressure (see Network.law)")
+
     # ---------------------------------------------------------------------------------
     # checks
     # ---------------------------------------------------------------------------------
@@ -385,10 +423,10 @@ class Network:
                                    f"prescribed-pressure boundary and no peeling channel to "
                                    f"store fluid: its pressure is undetermined")
         for name, valve in self.valves.items():
-            self._check_valve(name, valve)
+            self._validate_valve(name, valve)
         return self
 
-    def _check_valve(self, name, valve):
+    def _validate_valve(self, name, valve):
         if valve["channel"] not in self._edges or self.edge(valve["channel"])["kind"] != \
                 "channel":
             raise NetworkError(f"valve {name!r}: channel {valve['channel']!r} is not a "
@@ -413,7 +451,7 @@ class Network:
 
         Node attributes: ``kind`` (inlet/outlet/junction), ``control`` (pressure/flow),
         ``schedule`` (a number, quantity, callable or Schedule), ``pos``. Edge attributes:
-        ``kind`` (channel/manifold) and its sizes; the edge key is its name (or a ``name``
+        ``kind`` (channel/manifold/check_valve) and its sizes; the edge key is its name (or a ``name``
         attribute). Graph attributes: ``viscosity``, ``contact_gap``, ``valves``.
         """
         if not isinstance(g, (nx.MultiDiGraph, nx.DiGraph)):
@@ -452,6 +490,10 @@ class Network:
                                 contact_gap=d.get("contact_gap"), law=d.get("law", "full"))
             elif kind == "manifold":
                 net.add_manifold(name, u, v, length=d["length"], radius=d["radius"])
+            elif kind == "check_valve":
+                net.add_check_valve(name, u, v, conductance=d["conductance"],
+                                    cracking_pressure=d.get("cracking_pressure", 0.0),
+                                    band=d.get("band"))
             else:
                 raise NetworkError(f"edge {name!r}: kind must be one of {EDGE_KINDS}, "
                                    f"got {kind!r}")

@@ -328,14 +328,32 @@ def _nice_length(span):
     return min((m * e for m in (1, 2, 5, 10)), key=lambda v: abs(math.log(v / target)))
 
 
+def _draw_check_valves(ax, pairs):
+    """Check valves: a thin dark line with an arrowhead at its middle, pointing the way
+    the valve lets fluid through."""
+    from matplotlib.collections import LineCollection
+
+    if not pairs:
+        return
+    ax.add_collection(LineCollection([[a, b] for a, b in pairs], colors="0.25",
+                                     linewidths=1.5, zorder=1))
+    for a, b in pairs:
+        m = 0.5 * (a + b)
+        ax.annotate("", xy=m + 0.05 * (b - a), xytext=m - 0.05 * (b - a), zorder=4,
+                    arrowprops=dict(arrowstyle="-|>", color="0.25", lw=1.5,
+                                    mutation_scale=14))
+
+
 def _draw_network(ax, res, k, layout, norm, cmap, decorate=True):
     from matplotlib.collections import LineCollection
 
-    segs, vals, mans = [], [], []
+    segs, vals, mans, cvs = [], [], [], []
     stored = set(_stored(res))
     for e, d in res.meta["edges"].items():
         a, b = np.array(layout[d["u"]], float), np.array(layout[d["v"]], float)
-        if d["kind"] == "channel" and e in stored:
+        if d["kind"] == "check_valve":
+            cvs.append((a, b))
+        elif d["kind"] == "channel" and e in stored:
             L = res.meta["channels"][e]["length"]
             zc = res.z(e) / L
             w = res.widths(e) / L
@@ -348,6 +366,7 @@ def _draw_network(ax, res, k, layout, norm, cmap, decorate=True):
             mans.append([a, b])
     if mans:
         ax.add_collection(LineCollection(mans, colors="0.6", linewidths=3, zorder=1))
+    _draw_check_valves(ax, cvs)
     lc = LineCollection(segs, cmap=cmap, norm=norm, linewidths=2.5, zorder=2)
     lc.set_array(np.array(vals) * norm.mult)
     ax.add_collection(lc)
@@ -633,10 +652,12 @@ def plot_steady(sol, path):
     meta = {"nodes": {n: {"pos": net.node(n).get("pos")} for n in net.nodes},
             "edges": {e: {"u": net.ends(e)[0], "v": net.ends(e)[1]} for e in net.edges}}
     layout = network_layout(meta)
-    segs, vals, mans = [], [], []
+    segs, vals, mans, cvs = [], [], [], []
     for e in net.edges:
         a, b = np.array(layout[net.ends(e)[0]], float), np.array(layout[net.ends(e)[1]], float)
-        if net.edge(e)["kind"] == "channel":
+        if net.edge(e)["kind"] == "check_valve":
+            cvs.append((a, b))
+        elif net.edge(e)["kind"] == "channel":
             s = np.linspace(0, 1, 21)
             h = sol.gap(e, s * net.edge(e)["length"])
             for i in range(20):
@@ -649,6 +670,7 @@ def plot_steady(sol, path):
     ax = fig.subplots()
     if mans:
         ax.add_collection(LineCollection(mans, colors="0.6", linewidths=3))
+    _draw_check_valves(ax, cvs)
     vals = np.array(vals) * mult
     lc = LineCollection(segs, cmap="magma", linewidths=2.5,
                         norm=mcolors.Normalize(0, max(list(vals) + [1e-3])))

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .check_valve import SCENE_SCHEMA as CHECK_VALVE_SCHEMA
 from .errors import NetworkError, SceneError
 from .network import Network
 from .schedules import Constant, Function, Piecewise, Ramp, Schedule, Step
@@ -59,6 +60,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "manifold": {"name": ("str", True, None), "from": ("str", True, None),
                  "to": ("str", True, None), "length": ("length", True, None),
                  "radius": ("length", True, None)},
+    "check_valve": CHECK_VALVE_SCHEMA,
     "valve": {"name": ("str", True, None), "channel": ("str", True, None),
               "span": ("span", True, None), "control": ("str", True, None),
               "coupling": ("float", True, None), "leak_gap": ("length", False, None),
@@ -72,7 +74,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "output": {"fields": ("fields", False, True), "plots": ("plots", False, True),
                "csv": ("bool", False, False), "gif": ("bool", False, True)},
 }
-ELEMENTS = ("inlet", "outlet", "junction", "channel", "manifold", "valve", "beam")
+ELEMENTS = ("inlet", "outlet", "junction", "channel", "manifold", "check_valve", "valve",
+            "beam")
+#: element kinds that take a ``[defaults.<kind>]`` table
+_DEFAULTS = ["channel", "manifold", "check_valve", "valve"]
 TOP = {"scene", "network", "params", "defaults", "run", "output", "repeat", *ELEMENTS}
 CHOICES = {("channel", "law"): ("full", "thin"),
            ("run", "method"): ("bdf", "bdf2", "euler"),
@@ -595,8 +600,8 @@ def _build(data: dict, path, text: str) -> Scene:
     if not isinstance(defaults, dict):
         raise ctx.err("defaults", "must be a table")
     for k, v in defaults.items():
-        if k not in ("channel", "manifold", "valve"):
-            raise ctx.err(f"defaults.{k}", f"unknown section{_closest(k, ['channel', 'manifold', 'valve'])}")
+        if k not in _DEFAULTS:
+            raise ctx.err(f"defaults.{k}", f"unknown section{_closest(k, _DEFAULTS)}")
         _check_keys(dict(v, **{kk: None for kk, (_, req, _) in SCHEMA[k].items() if req}),
                     k, f"defaults.{k}", ctx)
 
@@ -639,7 +644,7 @@ def _build(data: dict, path, text: str) -> Scene:
                 if ("pressure" in c) == ("flow" in c):
                     raise ctx.err(where, "give exactly one of 'pressure' or 'flow'")
             add(kind, lambda **k: getattr(net, f"add_{kind}")(name, **k), c, where)
-    for kind in ("channel", "manifold"):
+    for kind in ("channel", "manifold", "check_valve"):
         for i, t in enumerate(data.get(kind, [])):
             where = _element_where(kind, t, i, t.get("__origin__", "") + ": " if "__origin__" in t
                                    else "")
@@ -756,7 +761,8 @@ def save_times(spec, t_end):
 def _strip_item(msg: str) -> str:
     # NetworkError messages start with the item ("channel 'c1': ...") which the scene
     # error already names
-    m = re.match(r"^(inlet|outlet|junction|channel|manifold|valve|beam) '[^']*'(\.\w+)?: ", msg)
+    m = re.match(r"^(inlet|outlet|junction|channel|manifold|check_valve|valve|beam) '[^']*'"
+                 r"(\.\w+)?: ", msg)
     return msg[m.end():] if m and not m.group(2) else msg
 
 
@@ -798,7 +804,12 @@ def save_scene(net: Network, path, run=None, output=None, name=None, description
     for e in net.edges:
         d = net.edge(e)
         u, v = net.ends(e)
-        t = {"name": e, "from": u, "to": v, "length": d["length"], "radius": d["radius"]}
+        t = {"name": e, "from": u, "to": v}
+        if d["kind"] == "check_valve":
+            t.update(conductance=d["conductance"], cracking_pressure=d["cracking_pressure"],
+                     band=d["band"])
+        else:
+            t.update(length=d["length"], radius=d["radius"])
         if d["kind"] == "channel":
             t.update(compliance=d["compliance"], prewet=d["prewet"],
                      contact_gap=d["contact_gap"], law=d.get("law", "full"))

@@ -2,7 +2,7 @@ r"""Steady states solved directly on the node pressures.
 
 The steady flux through a uniform peeling channel is exact whatever its law,
 ``q = (Phi(p_u) - Phi(p_v)) / L`` (Kirchhoff), and a manifold carries
-``q = C (p_u - p_v)``. Mass balance at every node that is not pressure-prescribed
+``q = C (p_u - p_v)``, a check valve its one-way ramp (:mod:`peelnet.faces`). Mass balance at every node that is not pressure-prescribed
 (junctions, sealed ends, flow inlets) gives a small nonlinear system, solved by
 Newton's method with a backtracking line search, in a mixed formulation (manifold flows
 are unknowns, see :func:`steady`). The start is a linear network whose
@@ -22,6 +22,7 @@ from scipy.integrate import trapezoid
 
 from ._jit import jit
 from .errors import NetworkError, SolverError
+from .faces import CHECK, edge_flux_ref
 from .gap import law_eval
 
 __all__ = ["steady", "SteadySolution"]
@@ -158,6 +159,12 @@ class _Edges:
                             if kinds[k] == "channel" and e not in self.columns], dtype=np.int64)
         self.mf = np.array([k for k in range(len(self.names)) if kinds[k] == "manifold"],
                            dtype=np.int64)
+        self.cv = np.array([k for k in range(len(self.names)) if kinds[k] == "check_valve"],
+                           dtype=np.int64)
+        cvd = [net.edge(self.names[k]) for k in self.cv]
+        self.cv_g = np.array([d["conductance"] for d in cvd], dtype=float)
+        self.cv_crack = np.array([d["cracking_pressure"] for d in cvd], dtype=float)
+        self.cv_band = np.array([d["band"] for d in cvd], dtype=float)
         self.col = [k for k, e in enumerate(self.names) if e in self.columns]
         # one law object per distinct parameter set (a network of 10^4 equal channels
         # has one): building and evaluating a law in Python costs ~0.1 ms
@@ -187,6 +194,7 @@ class _Edges:
         """Secant conductance of every edge over [0, ref] (m^3/(Pa s))."""
         g = np.empty(len(self.names))
         g[self.mf] = self.cond
+        g[self.cv] = self.cv_g          # (open: Newton closes the reversed ones)
         if self.ch.size:                     # compiled: (Phi(ref) - Phi(0)) / (ref L)
             q, a, b, sc = (np.empty(self.ch.size) for _ in range(4))
             U0, alpha, Uc, Jc, Ic, kc = self.lc
@@ -231,6 +239,12 @@ class _Edges:
             q[self.mf] = self.cond * (pu[self.mf] - pv[self.mf])
             du[self.mf], dv[self.mf] = self.cond, -self.cond
             rnd[self.mf] = eps4 * self.cond * np.maximum(np.abs(pu[self.mf]), np.abs(pv[self.mf]))
+        if self.cv.size:
+            k = self.cv
+            q[k], du[k] = edge_flux_ref(CHECK, self.cv_g, pu[k] - pv[k], self.cv_crack,
+                                        self.cv_band)
+            dv[k] = -du[k]
+            rnd[k] = eps4 * self.cv_g * np.maximum(np.abs(pu[k]), np.abs(pv[k]))
         for k in self.col:
             col = self.columns[self.names[k]]
             q[k], du[k], dv[k], dc[k] = col.flux(pu[k], pv[k], p[self.ctrl[k]])

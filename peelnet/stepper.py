@@ -67,6 +67,7 @@ from enum import IntEnum
 import numpy as np
 
 from ._jit import as_struct, jit
+from .faces import CHECK, edge_flux
 from .gap import law_eval
 from .kernels import assemble, assemble_step, law_at, schedule_value
 from .linalg import back_substitute, factor, solve_nodes
@@ -553,29 +554,44 @@ def _kirchhoff_update(K, LP, A, y, dx):
 
 @jit
 def _clip_nodes(K, A, Wk, y, n_p):
-    """Discrete maximum principle at free junctions joined only by peeling channels.
+    """Discrete maximum principle at free junctions joined only by peeling channels and
+    check valves (``K.node_clip``).
 
     Such a node stores nothing and every face flux has the sign of its pressure
     difference, so its balanced pressure lies between the lowest and highest of its
-    neighbours (flow inlets excepted). Between nearly dry cells its balance is flat
-    (conductances ~1e-30): a Newton iterate can leave that range by tens of kPa with a
-    residual of 1e-29 m^3 and look converged. Each iterate is projected back; the
-    projection is the identity at the solution.
+    neighbours (flow inlets excepted). Between nearly dry cells, or behind a closed
+    check valve, its balance is flat (conductances ~1e-30, or the valve's leak): a Newton
+    iterate can leave that range by tens of kPa with a residual of 1e-29 m^3 and look
+    converged, or diverge. Each iterate is projected back; the projection is the
+    identity at the solution.
     """
     nc = K.n_cells
     for j in range(K.node_law.size):
-        if K.node_law[j] < 0 or A.node_on[j] == 0 or K.node_src[j] != 0:
+        if K.node_clip_off[j + 1] == K.node_clip_off[j] or A.node_on[j] == 0 or \
+                K.node_src[j] != 0:
             continue
         i = nc + j
         lo = np.inf
         hi = -np.inf
-        for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
-            f = K.node_face[k]
+        valve = False
+        for k in range(K.node_clip_off[j], K.node_clip_off[j + 1]):
+            f = K.node_clip[k]
             o = K.face_L[f] if K.face_R[f] == i else K.face_R[f]
             v = y[o] if o < n_p else Wk.P[o]
             lo = min(lo, v)
             hi = max(hi, v)
+            valve = valve or K.face_kind[f] == CHECK
         if not lo <= hi:
+            continue
+        if valve:
+            # a node on a check valve: its balance, given its neighbours, is solved
+            # exactly (bracketed); behind a closed valve into dry channels it sees only
+            # the leak and the channels' ~1e-25 p^4 flux, where Newton steps jumped by
+            # 1e10 error-norm units or crept (measured). The increment that counts is the
+            # one taken.
+            v = _node_root(K, Wk, y, j, lo, hi, n_p)
+            Wk.inc[i] = v - (y[i] - Wk.dx[i])
+            y[i] = v
             continue
         v = min(max(y[i], lo), hi)
         if v != y[i]:
@@ -586,6 +602,72 @@ def _clip_nodes(K, A, Wk, y, n_p):
             if abs(act) > abs(Wk.inc[i]):
                 Wk.inc[i] = act
             y[i] = v
+
+
+@jit
+def _node_inflow(K, Wk, y, j, p, n_p):
+    """Net inflow (m^3/s) into free node ``j`` at pressure ``p`` through the faces of
+    ``K.node_clip`` (peeling channels and check valves), its neighbours at ``y``."""
+    i = K.n_cells + j
+    tot = 0.0
+    for k in range(K.node_clip_off[j], K.node_clip_off[j + 1]):
+        f = K.node_clip[k]
+        L = K.face_L[f]
+        R = K.face_R[f]
+        pL = p if L == i else (y[L] if L < n_p else Wk.P[L])
+        pR = p if R == i else (y[R] if R < n_p else Wk.P[R])
+        l = K.face_law[f]
+        if l < 0:
+            q = edge_flux(K.face_kind[f], K.face_cond[f], pL - pR, K.face_crack[f],
+                          K.face_band[f])[0]
+        else:
+            c = K.face_ctrl[f]
+            pc = 0.0
+            if c >= 0:
+                pc = y[c] if c < n_p else Wk.P[c]
+            a = law_at(K, l, pL, pc, K.face_beta[f])
+            b = law_at(K, l, pR, pc, K.face_beta[f])
+            q = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
+        tot += q if R == i else -q
+    return tot
+
+
+@jit
+def _node_root(K, Wk, y, j, lo, hi, n_p):
+    """The pressure in ``[lo, hi]`` that balances free node ``j`` (its inflow falls with
+    its pressure): Illinois regula falsi, bisection where it stalls, to round-off."""
+    flo = _node_inflow(K, Wk, y, j, lo, n_p)
+    if flo <= 0.0:
+        return lo
+    fhi = _node_inflow(K, Wk, y, j, hi, n_p)
+    if fhi >= 0.0:
+        return hi
+    side = 0
+    for it in range(200):
+        if it % 3 == 2:
+            m = 0.5 * (lo + hi)
+        else:
+            m = (lo * fhi - hi * flo) / (fhi - flo)
+            if not (lo < m < hi):
+                m = 0.5 * (lo + hi)
+        if not (lo < m < hi):
+            break
+        fm = _node_inflow(K, Wk, y, j, m, n_p)
+        if fm == 0.0:
+            return m
+        if fm > 0.0:
+            lo, flo = m, fm
+            if side == 1:
+                fhi *= 0.5
+            side = 1
+        else:
+            hi, fhi = m, fm
+            if side == -1:
+                flo *= 0.5
+            side = -1
+        if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+            break
+    return lo if flo < -fhi else hi
 
 
 @jit
@@ -1205,7 +1287,8 @@ def _bflux_step(K, A, Wk, n_p):
         R = K.face_R[f]
         l = K.face_law[f]
         if l < 0:
-            dqL = K.face_cond[f]
+            dqL = edge_flux(K.face_kind[f], K.face_cond[f], Wk.P[L] - Wk.P[R],
+                            K.face_crack[f], K.face_band[f])[1]
             dqR = -dqL
         else:
             c = K.face_ctrl[f]

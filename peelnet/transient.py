@@ -729,7 +729,8 @@ def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
     pressures over ``[0, t_end]`` (callables sampled; pure valve controls, nodes with no
     edges, left out), the initial pressures and, for
     each flow inlet, the pressure that drives its largest flow through its edges in a
-    steady state (``Phi^-1(Q L)`` for a peeling channel, ``Q / g`` for a manifold).
+    steady state (``Phi^-1(Q L)`` for a peeling channel, ``Q / g`` for a manifold or an
+    open check valve).
     Returns 0 when nothing drives the network."""
     if given is not None:
         return float(given)
@@ -753,7 +754,7 @@ def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
                 law = net.law(k)
                 vals.append(float(law.inverse_potential(law.potential(0.0) + q * d["length"])))
             else:
-                vals.append(q / net.manifold_conductance(k))
+                vals.append(q / net.conductance(k))
     return max(vals)
 
 

@@ -26,9 +26,9 @@ def _compiled_sources(here: Path) -> list:
     """The modules whose code is compiled (they import this one or numba) and the
     constant tables they read: only a change to these can make cached code stale."""
     out = []
-    for p in sorted(here.glob("*.py")):
+    for p in sorted(here.rglob("*.py")):
         text = p.read_text()
-        if p.name in ("_jit.py", "_gapcoef.py") or "from ._jit import" in text or \
+        if p.name in ("_jit.py", "_gapcoef.py") or "._jit import" in text or \
                 "import numba" in text:
             out.append(p)
     return out
@@ -38,7 +38,7 @@ def _source_hash() -> str:
     h = hashlib.sha256()
     here = Path(__file__).resolve().parent
     for p in _compiled_sources(here):
-        h.update(p.name.encode())
+        h.update(str(p.relative_to(here)).encode())
         h.update(p.read_bytes())
     h.update(numba.__version__.encode())
     return h.hexdigest()[:16]

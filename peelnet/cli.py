@@ -116,10 +116,14 @@ def cmd_info(args) -> int:
     if sc.description:
         print(f"  {sc.description}")
     print("nodes: " + ", ".join(f"{v} {k}{'s' if v > 1 else ''}" for k, v in kinds.items()))
-    chans, mans = net.channels, net.manifolds
+    from .elements import EDGE_ELEMENTS
+
+    chans = net.channels
+    others = [(sum(net.edge(e)["kind"] == kind for e in net.edges), el.label)
+              for kind, el in EDGE_ELEMENTS.items()]
     print(f"edges: {len(chans)} peeling channels (total length "
-          f"{sum(net.edge(c)['length'] for c in chans) * 1e3:.4g} mm), {len(mans)} manifolds"
-          + (f", {len(net.check_valves)} check valves" if net.check_valves else ""))
+          f"{sum(net.edge(c)['length'] for c in chans) * 1e3:.4g} mm)" +
+          "".join(f", {n} {label}" for n, label in others if n or label == "manifolds"))
     if net.valves:
         print(f"valves: {len(net.valves)} ({', '.join(list(net.valves)[:6])}"
               f"{' ...' if len(net.valves) > 6 else ''})")

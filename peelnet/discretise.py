@@ -22,7 +22,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import NetworkError
-from .faces import CHECK, LINEAR, PEEL
+from .elements import EDGE_ELEMENTS
+from .faces import LINEAR, PEEL
 from .gap import GapLaw
 from .schedules import Function, Schedule
 
@@ -450,7 +451,6 @@ def _discretise(net, cells) -> System:
     g = net.graph
     chans = net.channels
     mans = net.manifolds
-    cvs = net.check_valves
 
     def cell_spec(name):
         if isinstance(cells, dict):
@@ -538,25 +538,23 @@ def _discretise(net, cells) -> System:
         flaw += [c] * k
         fcond += [0.0] * k
         edge_faces[ch] = (first, len(fL) - 1)
-    n_peel = len(fL)
-    for m in mans:
-        u, v = net.ends(m)
-        if m in pruned_edges:
-            edge_faces[m] = (-1, -1)           # lumped dead end: no face, no flow
-            continue
-        edge_faces[m] = (len(fL), len(fL))
-        fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(net.edge(m)["length"])
-        flaw.append(-1); fcond.append(net.manifold_conductance(m)); fcL.append(-1); fcR.append(-1)
-    fkind = [PEEL] * n_peel + [LINEAR] * (len(fL) - n_peel)
+    fkind = [PEEL] * len(fL)
     fcrack = [0.0] * len(fL)
     fband = [0.0] * len(fL)
-    for cv in cvs:
-        u, v = net.ends(cv)
-        d = net.edge(cv)
-        edge_faces[cv] = (len(fL), len(fL))
-        fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(0.0)
-        flaw.append(-1); fcond.append(d["conductance"]); fcL.append(-1); fcR.append(-1)
-        fkind.append(CHECK); fcrack.append(d["cracking_pressure"]); fband.append(d["band"])
+    # edges that store nothing (the registered edge elements): one face each, of their
+    # face kind, between their nodes' slots
+    for kind, el in EDGE_ELEMENTS.items():
+        for e in (mans if kind == "manifold" else [e for e in net.edges
+                                                    if net.edge(e)["kind"] == kind]):
+            if e in pruned_edges:
+                edge_faces[e] = (-1, -1)           # lumped dead end: no face, no flow
+                continue
+            u, v = net.ends(e)
+            cond, d, crack, band = el.face(net, net.edge(e))
+            edge_faces[e] = (len(fL), len(fL))
+            fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(d)
+            flaw.append(-1); fcond.append(cond); fcL.append(-1); fcR.append(-1)
+            fkind.append(el.face_kind); fcrack.append(crack); fband.append(band)
     n_faces = len(fL)
     face_kind = np.array(fkind, dtype=np.int64)
     # (the node-to-node analyses below are those of linear manifolds only)

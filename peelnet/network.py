@@ -16,6 +16,7 @@ from typing import Any, Iterable
 
 import networkx as nx
 
+from .elements import EDGE_ELEMENTS
 from .errors import NetworkError
 from .gap import DEFAULT_CONTACT_GAP, UC_MAX, GapLaw, area_from_gap
 from .schedules import Function, Schedule, as_schedule
@@ -24,7 +25,7 @@ from .units import check_number, to_si
 __all__ = ["Network", "NODE_KINDS", "EDGE_KINDS"]
 
 NODE_KINDS = ("inlet", "outlet", "junction")
-EDGE_KINDS = ("channel", "manifold", "check_valve")
+EDGE_KINDS = ("channel", *EDGE_ELEMENTS)
 
 
 def _err(msg):
@@ -268,13 +269,7 @@ class Network:
 
     def add_manifold(self, name: str, u: str, v: str, *, length, radius) -> None:
         """Add a hollow manifold (rigid tube, Poiseuille flow, no storage)."""
-        what = f"manifold {name!r}"
-        self._new_name(name, "manifold")
-        self._ends(what, u, v)
-        L = self._size(length, "length", f"{what}.length", "m")
-        R = self._size(radius, "length", f"{what}.radius", "m")
-        self._g.add_edge(u, v, key=name, kind="manifold", length=L, radius=R)
-        self._edges[name] = (u, v)
+        EDGE_ELEMENTS["manifold"].add(self, name, u, v, length=length, radius=radius)
 
     def add_check_valve(self, name: str, u: str, v: str, *, conductance,
                         cracking_pressure=0.0, band=None) -> None:
@@ -293,12 +288,10 @@ class Network:
             Pressure drop at which the valve opens (Pa, >= 0).
         band : float or quantity, optional
             Width of the smoothing band above the cracking pressure (Pa); default
-            :data:`peelnet.check_valve.DEFAULT_BAND` (1 Pa); 0 is the bare ramp.
+            :data:`peelnet.elements.check_valve.DEFAULT_BAND` (1 Pa); 0 is the bare ramp.
         """
-        from .check_valve import DEFAULT_BAND, add_check_valve
-
-        add_check_valve(self, name, u, v, conductance, cracking_pressure,
-                        DEFAULT_BAND if band is None else band)
+        EDGE_ELEMENTS["check_valve"].add(self, name, u, v, conductance=conductance,
+                                         cracking_pressure=cracking_pressure, band=band)
 
     def add_valve(self, name: str, channel: str, span, control: str, coupling,
                   leak_gap=None, footprint: str = "cosine") -> None:
@@ -366,16 +359,13 @@ class Network:
 
     def manifold_conductance(self, name: str) -> float:
         """Poiseuille conductance ``pi R^4 / (8 mu L)`` (m^3/(Pa s)) of a manifold."""
-        d = self.edge(name)
-        return math.pi * d["radius"] ** 4 / (8.0 * self.viscosity * d["length"])
+        return EDGE_ELEMENTS["manifold"].conductance(self, self.edge(name))
 
     def conductance(self, name: str) -> float:
         """Conductance (m^3/(Pa s)) of a manifold, or the open one of a check valve."""
         d = self.edge(name)
-        if d["kind"] == "manifold":
-            return self.manifold_conductance(name)
-        if d["kind"] == "check_valve":
-            return d["conductance"]
+        if d["kind"] in EDGE_ELEMENTS:
+            return EDGE_ELEMENTS[d["kind"]].conductance(self, d)
         raise NetworkError(f"edge {name!r} is a peeling channel: its conductance follows "
                            f"its pressure (see Network.law)")
 
@@ -488,12 +478,8 @@ class Network:
                 net.add_channel(name, u, v, length=d["length"], radius=d["radius"],
                                 compliance=d["compliance"], prewet=d.get("prewet", 0.0),
                                 contact_gap=d.get("contact_gap"), law=d.get("law", "full"))
-            elif kind == "manifold":
-                net.add_manifold(name, u, v, length=d["length"], radius=d["radius"])
-            elif kind == "check_valve":
-                net.add_check_valve(name, u, v, conductance=d["conductance"],
-                                    cracking_pressure=d.get("cracking_pressure", 0.0),
-                                    band=d.get("band"))
+            elif kind in EDGE_ELEMENTS:
+                EDGE_ELEMENTS[kind].from_attrs(net, name, u, v, d)
             else:
                 raise NetworkError(f"edge {name!r}: kind must be one of {EDGE_KINDS}, "
                                    f"got {kind!r}")

@@ -328,6 +328,14 @@ def _nice_length(span):
     return min((m * e for m in (1, 2, 5, 10)), key=lambda v: abs(math.log(v / target)))
 
 
+def _arrow(kind):
+    """Whether edges of ``kind`` are drawn as one-way elements (check valves)."""
+    from .elements import EDGE_ELEMENTS
+
+    el = EDGE_ELEMENTS.get(kind)
+    return el is not None and el.draw == "arrow"
+
+
 def _draw_check_valves(ax, pairs):
     """Check valves: a thin dark line with an arrowhead at its middle, pointing the way
     the valve lets fluid through."""
@@ -351,7 +359,7 @@ def _draw_network(ax, res, k, layout, norm, cmap, decorate=True):
     stored = set(_stored(res))
     for e, d in res.meta["edges"].items():
         a, b = np.array(layout[d["u"]], float), np.array(layout[d["v"]], float)
-        if d["kind"] == "check_valve":
+        if _arrow(d["kind"]):
             cvs.append((a, b))
         elif d["kind"] == "channel" and e in stored:
             L = res.meta["channels"][e]["length"]
@@ -655,7 +663,7 @@ def plot_steady(sol, path):
     segs, vals, mans, cvs = [], [], [], []
     for e in net.edges:
         a, b = np.array(layout[net.ends(e)[0]], float), np.array(layout[net.ends(e)[1]], float)
-        if net.edge(e)["kind"] == "check_valve":
+        if _arrow(net.edge(e)["kind"]):
             cvs.append((a, b))
         elif net.edge(e)["kind"] == "channel":
             s = np.linspace(0, 1, 21)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .check_valve import SCENE_SCHEMA as CHECK_VALVE_SCHEMA
+from .elements import EDGE_ELEMENTS
 from .errors import NetworkError, SceneError
 from .network import Network
 from .schedules import Constant, Function, Piecewise, Ramp, Schedule, Step
@@ -57,10 +57,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                 "radius": ("length", True, None), "compliance": ("compliance", True, None),
                 "prewet": ("length", False, 0.0), "contact_gap": ("length", False, None),
                 "law": ("str", False, "full")},
-    "manifold": {"name": ("str", True, None), "from": ("str", True, None),
-                 "to": ("str", True, None), "length": ("length", True, None),
-                 "radius": ("length", True, None)},
-    "check_valve": CHECK_VALVE_SCHEMA,
+    **{kind: el.schema for kind, el in EDGE_ELEMENTS.items()},
     "valve": {"name": ("str", True, None), "channel": ("str", True, None),
               "span": ("span", True, None), "control": ("str", True, None),
               "coupling": ("float", True, None), "leak_gap": ("length", False, None),
@@ -74,10 +71,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "output": {"fields": ("fields", False, True), "plots": ("plots", False, True),
                "csv": ("bool", False, False), "gif": ("bool", False, True)},
 }
-ELEMENTS = ("inlet", "outlet", "junction", "channel", "manifold", "check_valve", "valve",
-            "beam")
+#: the edges of a network: peeling channels and the registered edge elements
+EDGES = ("channel", *EDGE_ELEMENTS)
+ELEMENTS = ("inlet", "outlet", "junction", *EDGES, "valve", "beam")
 #: element kinds that take a ``[defaults.<kind>]`` table
-_DEFAULTS = ["channel", "manifold", "check_valve", "valve"]
+_DEFAULTS = [*EDGES, "valve"]
 TOP = {"scene", "network", "params", "defaults", "run", "output", "repeat", *ELEMENTS}
 CHOICES = {("channel", "law"): ("full", "thin"),
            ("run", "method"): ("bdf", "bdf2", "euler"),
@@ -644,7 +642,7 @@ def _build(data: dict, path, text: str) -> Scene:
                 if ("pressure" in c) == ("flow" in c):
                     raise ctx.err(where, "give exactly one of 'pressure' or 'flow'")
             add(kind, lambda **k: getattr(net, f"add_{kind}")(name, **k), c, where)
-    for kind in ("channel", "manifold", "check_valve"):
+    for kind in EDGES:
         for i, t in enumerate(data.get(kind, [])):
             where = _element_where(kind, t, i, t.get("__origin__", "") + ": " if "__origin__" in t
                                    else "")
@@ -654,7 +652,10 @@ def _build(data: dict, path, text: str) -> Scene:
                 if nm not in net.graph.nodes:
                     raise ctx.err(f"{where}.{end}", f"unknown node {nm!r}"
                                   f"{_closest(nm, net.graph.nodes)}")
-            add(kind, lambda **k: getattr(net, f"add_{kind}")(name, u, v, **k), c, where)
+            if kind in EDGE_ELEMENTS:
+                add(kind, lambda **k: EDGE_ELEMENTS[kind].add(net, name, u, v, **k), c, where)
+            else:
+                add(kind, lambda **k: net.add_channel(name, u, v, **k), c, where)
     for i, t in enumerate(data.get("valve", [])):
         where = _element_where("valve", t, i, t.get("__origin__", "") + ": " if "__origin__" in t
                                else "")
@@ -761,8 +762,7 @@ def save_times(spec, t_end):
 def _strip_item(msg: str) -> str:
     # NetworkError messages start with the item ("channel 'c1': ...") which the scene
     # error already names
-    m = re.match(r"^(inlet|outlet|junction|channel|manifold|check_valve|valve|beam) '[^']*'"
-                 r"(\.\w+)?: ", msg)
+    m = re.match(rf"^({'|'.join(ELEMENTS)}) '[^']*'(\.\w+)?: ", msg)
     return msg[m.end():] if m and not m.group(2) else msg
 
 
@@ -805,14 +805,12 @@ def save_scene(net: Network, path, run=None, output=None, name=None, description
         d = net.edge(e)
         u, v = net.ends(e)
         t = {"name": e, "from": u, "to": v}
-        if d["kind"] == "check_valve":
-            t.update(conductance=d["conductance"], cracking_pressure=d["cracking_pressure"],
-                     band=d["band"])
+        if d["kind"] in EDGE_ELEMENTS:
+            t.update(EDGE_ELEMENTS[d["kind"]].scene_entry(d))
         else:
-            t.update(length=d["length"], radius=d["radius"])
-        if d["kind"] == "channel":
-            t.update(compliance=d["compliance"], prewet=d["prewet"],
-                     contact_gap=d["contact_gap"], law=d.get("law", "full"))
+            t.update(length=d["length"], radius=d["radius"], compliance=d["compliance"],
+                     prewet=d["prewet"], contact_gap=d["contact_gap"],
+                     law=d.get("law", "full"))
         doc.setdefault(d["kind"], []).append(t)
     for vname, vd in net.valves.items():
         t = {"name": vname}

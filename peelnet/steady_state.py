@@ -22,7 +22,8 @@ from scipy.integrate import trapezoid
 
 from ._jit import jit
 from .errors import NetworkError, SolverError
-from .faces import CHECK, edge_flux_ref
+from .elements import EDGE_ELEMENTS
+from .faces import edge_flux_ref
 from .gap import law_eval
 
 __all__ = ["steady", "SteadySolution"]
@@ -157,14 +158,14 @@ class _Edges:
             self.columns = steady_columns(net, cells)
         self.ch = np.array([k for k, e in enumerate(self.names)
                             if kinds[k] == "channel" and e not in self.columns], dtype=np.int64)
-        self.mf = np.array([k for k in range(len(self.names)) if kinds[k] == "manifold"],
+        # edges that store nothing (manifolds, check valves): their face law
+        self.mf = np.array([k for k in range(len(self.names)) if kinds[k] in EDGE_ELEMENTS],
                            dtype=np.int64)
-        self.cv = np.array([k for k in range(len(self.names)) if kinds[k] == "check_valve"],
-                           dtype=np.int64)
-        cvd = [net.edge(self.names[k]) for k in self.cv]
-        self.cv_g = np.array([d["conductance"] for d in cvd], dtype=float)
-        self.cv_crack = np.array([d["cracking_pressure"] for d in cvd], dtype=float)
-        self.cv_band = np.array([d["band"] for d in cvd], dtype=float)
+        faces = [EDGE_ELEMENTS[kinds[k]].face(net, net.edge(self.names[k])) for k in self.mf]
+        self.mf_kind = np.array([EDGE_ELEMENTS[kinds[k]].face_kind for k in self.mf],
+                                dtype=np.int64)
+        self.mf_crack = np.array([f[2] for f in faces], dtype=float)
+        self.mf_band = np.array([f[3] for f in faces], dtype=float)
         self.col = [k for k, e in enumerate(self.names) if e in self.columns]
         # one law object per distinct parameter set (a network of 10^4 equal channels
         # has one): building and evaluating a law in Python costs ~0.1 ms
@@ -183,8 +184,7 @@ class _Edges:
         self.lc = [c[:, j].copy() for j in range(6)]
         self.thin = c[:, 7].astype(np.bool_)
         self.L = np.array([net.edge(self.names[k])["length"] for k in self.ch], dtype=float)
-        self.cond = np.array([net.manifold_conductance(self.names[k]) for k in self.mf],
-                             dtype=float)
+        self.cond = np.array([f[0] for f in faces], dtype=float)
         self.ctrl = -np.ones(len(self.names), dtype=np.int64)
         for k in self.col:
             self.ctrl[k] = self.idx[self.columns[self.names[k]].control]
@@ -193,8 +193,7 @@ class _Edges:
     def secant(self, ref):
         """Secant conductance of every edge over [0, ref] (m^3/(Pa s))."""
         g = np.empty(len(self.names))
-        g[self.mf] = self.cond
-        g[self.cv] = self.cv_g          # (open: Newton closes the reversed ones)
+        g[self.mf] = self.cond          # (check valves open: Newton closes reversed ones)
         if self.ch.size:                     # compiled: (Phi(ref) - Phi(0)) / (ref L)
             q, a, b, sc = (np.empty(self.ch.size) for _ in range(4))
             U0, alpha, Uc, Jc, Ic, kc = self.lc
@@ -236,15 +235,11 @@ class _Edges:
             q[self.ch], du[self.ch], dv[self.ch] = qq, a, b
             rnd[self.ch] = eps4 * sc
         if self.mf.size:
-            q[self.mf] = self.cond * (pu[self.mf] - pv[self.mf])
-            du[self.mf], dv[self.mf] = self.cond, -self.cond
-            rnd[self.mf] = eps4 * self.cond * np.maximum(np.abs(pu[self.mf]), np.abs(pv[self.mf]))
-        if self.cv.size:
-            k = self.cv
-            q[k], du[k] = edge_flux_ref(CHECK, self.cv_g, pu[k] - pv[k], self.cv_crack,
-                                        self.cv_band)
+            k = self.mf
+            q[k], du[k] = edge_flux_ref(self.mf_kind, self.cond, pu[k] - pv[k], self.mf_crack,
+                                        self.mf_band)
             dv[k] = -du[k]
-            rnd[k] = eps4 * self.cv_g * np.maximum(np.abs(pu[k]), np.abs(pv[k]))
+            rnd[k] = eps4 * self.cond * np.maximum(np.abs(pu[k]), np.abs(pv[k]))
         for k in self.col:
             col = self.columns[self.names[k]]
             q[k], du[k], dv[k], dc[k] = col.flux(pu[k], pv[k], p[self.ctrl[k]])

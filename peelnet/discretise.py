@@ -51,6 +51,9 @@ Kern = namedtuple("Kern", [
     # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), and
     # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
     "node_law", "node_face_off", "node_face",
+    # chambers: compliance (m^3/Pa; 0 for a junction) of each free node, and the CSR
+    # position of its diagonal
+    "node_C", "node_dpos",
     # free nodes whose Newton iterates are projected between their neighbours' pressures
     # (joined by peeling channels and check valves only): their faces, CSR-like
     "node_clip_off", "node_clip",
@@ -66,8 +69,11 @@ Kern = namedtuple("Kern", [
     # booking of a free node's residual imbalance (exact mass balance under inexact
     # Newton): into the cell of one of its peeling faces (``node_face``) when active,
     # else out through the prescribed-pressure boundary reached over manifolds
-    # (``node_bk_dir``, -1: none); ``node_src`` marks flow inlets
-    "node_bk_dir", "node_src",
+    # and check valves (``node_bk_dir``, -1: none), else into the cell of a node reached
+    # over them that has peeling faces (``node_bk_node``, -1: none); ``node_src`` marks
+    # flow inlets, ``node_fed`` the free nodes a flow inlet reaches over manifolds and
+    # check valves (itself included): they can push fluid into dry channels
+    "node_bk_dir", "node_bk_node", "node_src", "node_fed",
 ])
 
 #: A cluster of nodes joined by manifolds counts as *floating* when its manifold
@@ -306,7 +312,7 @@ def dead_end_manifolds(g, skip=()):
     return pruned, pruned_edges
 
 
-def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
+def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p, node_C=None):
     """Clusters of free nodes joined by manifolds whose common pressure is not pinned
     by a manifold to a prescribed-pressure node.
 
@@ -315,6 +321,9 @@ def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
     ``g + eps`` the diagonal loses ``eps`` to round-off and the common mode becomes
     singular; :mod:`peelnet.linalg` therefore sums the cluster's rows (where the
     manifold terms cancel exactly) and solves for the common pressure apart.
+
+    A cluster with a chamber (``node_C > 0``) is not floating: its common mode stores
+    ``C / h`` per step.
 
     Returns ``(clusters, faces)``: a list of member lists (free-node indices, sorted) and
     the boolean mask of the manifold faces inside them.
@@ -350,8 +359,10 @@ def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
                     g_anchor[r] = g_anchor.get(r, 0.0) + float(face_cond[f])
     for j in range(n_nodes):
         members.setdefault(find(j), []).append(j)
+    stores = (lambda m: False) if node_C is None else (lambda m: bool(np.any(node_C[m] > 0)))
     clusters = [sorted(m) for r, m in members.items()
-                if len(m) > 1 and g_anchor.get(r, 0.0) < FLOATING_ANCHOR * g_in.get(r, 0.0)]
+                if len(m) > 1 and g_anchor.get(r, 0.0) < FLOATING_ANCHOR * g_in.get(r, 0.0)
+                and not stores(m)]
     in_cluster = np.zeros(n_nodes, dtype=bool)
     for m in clusters:
         in_cluster[m] = True
@@ -361,9 +372,68 @@ def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p):
     return clusters, faces
 
 
+def _peeling_neighbours(face_L, face_R, face_law, n_cells, n_p, node_face_off):
+    """For every free node without peeling faces, the nearest free node it reaches over
+    the faces with ``face_law < 0`` that has some (breadth first; -1: none, or it has
+    its own)."""
+    n_nodes = n_p - n_cells
+    nbr = [[] for _ in range(n_nodes)]
+    for f in np.flatnonzero(face_law < 0):
+        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
+        if 0 <= a < n_nodes and 0 <= b < n_nodes:
+            nbr[a].append(b)
+            nbr[b].append(a)
+    has = np.diff(node_face_off) > 0
+    out = np.full(n_nodes, -1, dtype=np.int64)
+    for j in range(n_nodes):
+        if has[j]:
+            continue
+        seen, frontier = {j}, [j]
+        while frontier and out[j] < 0:
+            nxt = []
+            for a in frontier:
+                for b in nbr[a]:
+                    if b in seen:
+                        continue
+                    if has[b]:
+                        out[j] = b
+                        break
+                    seen.add(b)
+                    nxt.append(b)
+                if out[j] >= 0:
+                    break
+            frontier = nxt
+    return out
+
+
+def _fed_nodes(face_L, face_R, face_law, n_cells, n_p, src):
+    """1 for every free node reached from a flow inlet (``src``, node indices) over the
+    faces with ``face_law < 0`` (the inlet itself included), else 0."""
+    n_nodes = n_p - n_cells
+    nbr = [[] for _ in range(n_nodes)]
+    for f in np.flatnonzero(face_law < 0):
+        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
+        if 0 <= a < n_nodes and 0 <= b < n_nodes:
+            nbr[a].append(b)
+            nbr[b].append(a)
+    out = np.zeros(n_nodes, dtype=np.int64)
+    frontier = [int(j) for j in src]
+    out[frontier] = 1
+    while frontier:
+        nxt = []
+        for a in frontier:
+            for b in nbr[a]:
+                if out[b] == 0:
+                    out[b] = 1
+                    nxt.append(b)
+        frontier = nxt
+    return out
+
+
 def _manifold_drains(face_L, face_R, face_law, n_cells, n_p, face_bL, face_bR):
     """For every free node, the index of a prescribed-pressure boundary it reaches over
-    manifolds (breadth first; -1 when it reaches none)."""
+    the faces with ``face_law < 0`` (manifolds and check valves; breadth first; -1 when
+    it reaches none)."""
     n_nodes = n_p - n_cells
     nbr = [[] for _ in range(n_nodes)]
     out = np.full(n_nodes, -1, dtype=np.int64)
@@ -592,7 +662,8 @@ def _discretise(net, cells) -> System:
     lawc = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
     leaks = [l.leak_constants() for l in laws]
     law_Ul = np.array([x[0] for x in leaks], dtype=float)
-    law_fc = np.array([x[1] for x in leaks], dtype=float).reshape(len(laws), -1)
+    law_fc = (np.array([x[1] for x in leaks], dtype=float).reshape(len(laws), -1) if laws
+              else np.zeros((0, 8)))       # (a network of manifolds and chambers only)
     law_PD = np.array([x[2] for x in leaks], dtype=float)
 
     # ---- sources ------------------------------------------------------------------------
@@ -645,19 +716,21 @@ def _discretise(net, cells) -> System:
     # of its first channel (see stepper._newton); a node on a manifold, a plain update.
     node_law = np.full(len(free_nodes), -1, dtype=np.int64)
     has_linear = np.zeros(len(free_nodes), dtype=bool)
-    on_manifold = np.zeros(len(free_nodes), dtype=bool)
     for f in range(n_faces):
         for slot in (fL[f], fR[f]):
             j = slot - n_cells
             if 0 <= j < len(free_nodes):
                 if flaw[f] < 0:
                     has_linear[j] = True           # (always in the active set)
-                    on_manifold[j] |= fkind[f] == LINEAR
                 elif node_law[j] < 0:
                     node_law[j] = flaw[f]
-    # a node between check valves and peeling channels takes its update in the channels'
-    # potential too: while its valves are closed their leak is all it sees besides them
-    node_law[has_linear] = -1
+    # a node on a manifold or a check valve takes the plain update (and is always in the
+    # active set), and so does a chamber (its storage is linear in its pressure)
+    node_C = np.array([float(g.nodes[n].get("compliance", 0.0) or 0.0)
+                       if g.nodes[n]["kind"] == "chamber" else 0.0 for n in free_nodes],
+                      dtype=float)
+    node_law[has_linear | (node_C > 0)] = -1
+    node_dpos = np.searchsorted(ukey, np.arange(n_cells, n_p) * (n + 1)).astype(np.int64)
     nf_lists = [[] for _ in free_nodes]
     for f in range(n_faces):
         if flaw[f] < 0:
@@ -680,7 +753,9 @@ def _discretise(net, cells) -> System:
             if 0 <= j < len(free_nodes):
                 clip_ok[j] = clip_ok[j] and fkind[f] != LINEAR
                 clip_lists[j].append(f)
-    clip_lists = [x if ok else [] for x, ok in zip(clip_lists, clip_ok)]
+    # (a chamber stores: it is not projected)
+    clip_lists = [x if ok and node_C[j] == 0.0 else [] for j, (x, ok) in
+                  enumerate(zip(clip_lists, clip_ok))]
     node_clip_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
     node_clip_off[1:] = np.cumsum([len(x) for x in clip_lists])
     node_clip = np.array([f for x in clip_lists for f in x], dtype=np.int64)
@@ -712,11 +787,15 @@ def _discretise(net, cells) -> System:
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
     face_cond_a = np.array(fcond, dtype=float)
-    node_bk_dir = _manifold_drains(face_L, face_R, lin_mark, n_cells, n_p, face_bL, face_bR)
+    # (over every face between two nodes: manifolds and check valves)
+    nn_mark = np.where(face_kind != PEEL, -1, 0).astype(np.int64)
+    node_bk_dir = _manifold_drains(face_L, face_R, nn_mark, n_cells, n_p, face_bL, face_bR)
+    node_bk_node = _peeling_neighbours(face_L, face_R, nn_mark, n_cells, n_p, node_face_off)
     node_src = np.zeros(len(free_nodes), dtype=np.int64)
     node_src[src_row - n_cells] = 1
+    node_fed = _fed_nodes(face_L, face_R, nn_mark, n_cells, n_p, src_row - n_cells)
     clusters, clu_faces = floating_clusters(face_L, face_R, lin_mark, face_cond_a, n_cells,
-                                            n_p)
+                                            n_p, node_C)
 
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
@@ -733,12 +812,13 @@ def _discretise(net, cells) -> System:
         src_row=src_row,
         cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
         node_face_off=node_face_off, node_face=node_face, node_clip_off=node_clip_off,
-        node_clip=node_clip,
+        node_clip=node_clip, node_C=node_C, node_dpos=node_dpos,
         ch_off=np.asarray(cell_offset, dtype=np.int64), ch_face0=ch_face0, ch_hasu=ch_hasu,
         ch_hasv=ch_hasv, ch_fixed=ch_fixed, ch_uslot=ch_uslot, ch_vslot=ch_vslot,
         ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,
         cell_Vdry=cell_Vdry, face_clu=clu_faces.astype(np.int64),
-        node_bk_dir=node_bk_dir, node_src=node_src,
+        node_bk_dir=node_bk_dir, node_bk_node=node_bk_node, node_src=node_src,
+        node_fed=node_fed,
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,

@@ -40,6 +40,11 @@ def law_at(K, l, p, pc, beta):
 
 @jit
 def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
+    """Fluxes ``F`` (net inflow of every unknown), stored volumes ``V`` and, with
+    ``want_jac``, ``dF/dy`` and ``dV/dy`` in the CSR data layout, at pressures ``P``.
+    ``V`` has a slot per cell, then one per free node, written for chambers only (a
+    network without chambers may pass ``n_cells`` slots); ``cu``, ``cG``, ``cJ`` get
+    each cell's law values."""
     n_p = K.n_p
     F[:] = 0.0
     bflux[:] = 0.0
@@ -61,6 +66,14 @@ def assemble(K, P, q, want_jac, F, dF, V, dV, bflux, cu, cG, cJ):
             dV[K.cell_pos[i, 0]] += wa * dudp
             if K.cell_pos[i, 1] >= 0:
                 dV[K.cell_pos[i, 1]] += wa * dudpc
+    # -- chambers: V = C p (V then has a slot per free node) -------------------------------
+    nc = K.n_cells
+    for j in range(K.node_C.size):
+        C = K.node_C[j]
+        if C > 0.0:
+            V[nc + j] = C * P[nc + j]
+            if want_jac:
+                dV[K.node_dpos[j]] += C
     # -- faces -----------------------------------------------------------------------------
     for f in range(K.face_L.size):
         L = K.face_L[f]
@@ -235,7 +248,10 @@ def assemble_ref(K, P, q, nnz):
                                         K.law_Uc[l], K.law_thin[l] > 0, K.law_Ul[l],
                                         K.law_fc[l], K.law_PD[l])
     wa = K.cell_w * K.law_pir2[l]
-    V = wa * u
+    # a volume slot per unknown: the cells', then the free nodes' (C p for a chamber,
+    # zero for a junction)
+    V = np.concatenate([wa * u, K.node_C * P[K.n_cells:n_p]])
+    np.add.at(dV, K.node_dpos, K.node_C)
     np.add.at(dV, K.cell_pos[:, 0], wa * dudp)
     has = K.cell_pos[:, 1] >= 0
     np.add.at(dV, K.cell_pos[has, 1], (wa * dudpc)[has])
@@ -282,7 +298,8 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
     """Residual and Jacobian of one implicit step over the active set, fused (the
     stepper's hot kernel).
 
-    ``R = V(y) - Vhist - hc F(y)`` for cells, ``R = -hn F(y)`` for nodes, and, when
+    ``R = V(y) - Vhist - hc F(y)`` for cells and chambers (``V = C p``), ``R = -hn F(y)``
+    for the other nodes, and, when
     ``want_jac``, ``Jd = dR/dy`` in the CSR data layout. A time step has
     ``hc = hn = h beta``; the consistent re-initialisation after a jump has ``hc = 0``
     (cells keep their volumes), ``hn = 1`` (nodes balance). Only the cells
@@ -328,6 +345,16 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
                 dVcJ[i] = wa * dudpc
                 if K.cell_pos[i, 1] >= 0:
                     Jd[K.cell_pos[i, 1]] += wa * dudpc
+    # chambers: storage rows like the cells', ``C p - Vhist - hc F``
+    for j in range(K.node_C.size):
+        C = K.node_C[j]
+        if C > 0.0:
+            i = nc + j
+            v = C * P[i]
+            V[i] = v
+            R[i] = v - Vhist[i]
+            if want_jac:
+                Jd[K.node_dpos[j]] += C
     # faces of the active set (its list is kept by the stepper: the boundary faces of
     # the set are left out, i.e. sealed). The face body is written out here on purpose:
     # numba's inline="always" of a helper taking K made it ~25x slower.
@@ -383,8 +410,9 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
             dqL = kc * gL / d
             dqR = -kc * gR / d
             dqc = -(beta / alpha) * kc * (gL - gR) / d
-        hL = hc if L < nc else hn
-        hR = hc if Rr < nc else hn
+        # (storage rows -- cells and chambers -- take hc, the others hn)
+        hL = hc if L < nc or (L < n_p and K.node_C[L - nc] > 0.0) else hn
+        hR = hc if Rr < nc or (Rr < n_p and K.node_C[Rr - nc] > 0.0) else hn
         if L < n_p:
             R[L] += hL * flux
         if Rr < n_p:

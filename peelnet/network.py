@@ -16,7 +16,7 @@ from typing import Any, Iterable
 
 import networkx as nx
 
-from .elements import EDGE_ELEMENTS
+from .elements import EDGE_ELEMENTS, NODE_ELEMENTS
 from .errors import NetworkError
 from .gap import DEFAULT_CONTACT_GAP, UC_MAX, GapLaw, area_from_gap
 from .schedules import Function, Schedule, as_schedule
@@ -24,7 +24,7 @@ from .units import check_number, to_si
 
 __all__ = ["Network", "NODE_KINDS", "EDGE_KINDS"]
 
-NODE_KINDS = ("inlet", "outlet", "junction")
+NODE_KINDS = ("inlet", "outlet", "junction", *NODE_ELEMENTS)
 EDGE_KINDS = ("channel", *EDGE_ELEMENTS)
 
 
@@ -219,6 +219,12 @@ class Network:
         self._g.add_node(name, kind="junction", control=None, schedule=None,
                          pos=self._pos(pos, f"junction {name!r}"))
 
+    def add_chamber(self, name: str, *, compliance, pos=None) -> None:
+        """Add a compliant chamber: a node that stores ``V = C p`` (``compliance`` C in
+        m^3/Pa, e.g. ``"0.5 uL/kPa"``); edges attach to it as to a junction. Its volume
+        counts in ``res.volume()`` and the mass balance; ``res.node_volume(name)``."""
+        NODE_ELEMENTS["chamber"].add(self, name, compliance, pos=pos)
+
     def _ends(self, what, u, v):
         for n in (u, v):
             if n not in self._g.nodes:
@@ -407,11 +413,12 @@ class Network:
                                    f"pressure= or outlet); {why}. A transient run "
                                    f"(simulate) handles it.")
             stores = any(d["kind"] == "channel" for _, _, d in
-                         self._g.subgraph(part).edges(data=True))
+                         self._g.subgraph(part).edges(data=True)) or \
+                any(self._g.nodes[n]["kind"] == "chamber" for n in part)
             if not stores:
                 raise NetworkError(f"the part of the network with nodes {shown} has no "
-                                   f"prescribed-pressure boundary and no peeling channel to "
-                                   f"store fluid: its pressure is undetermined")
+                                   f"prescribed-pressure boundary and no peeling channel or "
+                                   f"chamber to store fluid: its pressure is undetermined")
         for name, valve in self.valves.items():
             self._validate_valve(name, valve)
         return self
@@ -462,6 +469,8 @@ class Network:
                                pos=d.get("pos"))
             elif kind == "junction":
                 net.add_junction(n, pos=d.get("pos"))
+            elif kind in NODE_ELEMENTS:
+                NODE_ELEMENTS[kind].from_attrs(net, n, d)
             else:
                 raise NetworkError(f"node {n!r}: kind must be one of {NODE_KINDS}, got {kind!r}")
         edges: Iterable

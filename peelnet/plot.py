@@ -264,7 +264,7 @@ def plot_pressures(res, path, k=8):
     actuator) and at up to ``k`` junctions (sealed ends included), picked evenly."""
     kinds = {n: d["kind"] for n, d in res.meta["nodes"].items()}
     inlets = [n for n in res.nodes if kinds[n] == "inlet"]
-    junctions = pick([n for n in res.nodes if kinds[n] == "junction"], k)
+    junctions = pick([n for n in res.nodes if kinds[n] in ("junction", "chamber")], k)
     nodes = inlets + junctions
     if not nodes:
         return None
@@ -304,7 +304,8 @@ NODE_STYLE = {"pressure inlet": ("pressure inlet", "^", "tab:red", 46),
               "flow inlet": ("flow inlet (pump)", "v", "tab:orange", 46),
               "outlet": ("outlet", "s", "tab:blue", 36),
               "junction": ("junction", "o", "k", 8),
-              "sealed": ("sealed end", "o", "0.45", 20)}
+              "sealed": ("sealed end", "o", "0.45", 20),
+              "chamber": ("chamber", "H", "tab:green", 90)}
 VALVE_STYLE = dict(marker="D", edgecolor="tab:purple", size=60)
 
 #: nodes are labelled by name up to this many nodes; above, only the boundary nodes

@@ -306,6 +306,18 @@ class Result:
             return self.vol
         return (self.area(edge) * self.widths(edge)).sum(axis=1)
 
+    def node_volume(self, node: str) -> np.ndarray:
+        """Volume stored in chamber ``node`` at saved times, ``C p`` (m^3; part of
+        :meth:`volume`)."""
+        d = self.meta["nodes"].get(node)
+        if d is None:
+            raise NetworkError(f"no node {node!r}{_suggest(node, self.meta['nodes'])}")
+        if d["kind"] != "chamber":
+            chambers = [n for n, e in self.meta["nodes"].items() if e["kind"] == "chamber"]
+            raise NetworkError(f"node {node!r} is a {d['kind']}, not a chamber: it stores "
+                               f"nothing (chambers: {', '.join(chambers) or 'none'})")
+        return d["compliance"] * self.node_pressure(node)
+
     def boundary_volume(self, node: str) -> np.ndarray:
         """Cumulative volume that entered the network through boundary ``node`` (m^3)."""
         b = self.meta["boundaries"]

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .elements import EDGE_ELEMENTS
+from .elements import EDGE_ELEMENTS, NODE_ELEMENTS
 from .errors import NetworkError, SceneError
 from .network import Network
 from .schedules import Constant, Function, Piecewise, Ramp, Schedule, Step
@@ -52,6 +52,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "outlet": {"name": ("str", True, None), "pressure": ("schedule:pressure", False, 0.0),
                "pos": ("pos", False, None)},
     "junction": {"name": ("str", True, None), "pos": ("pos", False, None)},
+    **{kind: el.schema for kind, el in NODE_ELEMENTS.items()},
     "channel": {"name": ("str", True, None), "from": ("str", True, None),
                 "to": ("str", True, None), "length": ("length", True, None),
                 "radius": ("length", True, None), "compliance": ("compliance", True, None),
@@ -73,7 +74,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 }
 #: the edges of a network: peeling channels and the registered edge elements
 EDGES = ("channel", *EDGE_ELEMENTS)
-ELEMENTS = ("inlet", "outlet", "junction", *EDGES, "valve", "beam")
+#: the nodes: boundaries, junctions and the registered node elements (chambers)
+NODES = ("inlet", "outlet", "junction", *NODE_ELEMENTS)
+ELEMENTS = (*NODES, *EDGES, "valve", "beam")
 #: element kinds that take a ``[defaults.<kind>]`` table
 _DEFAULTS = [*EDGES, "valve"]
 TOP = {"scene", "network", "params", "defaults", "run", "output", "repeat", *ELEMENTS}
@@ -632,7 +635,7 @@ def _build(data: dict, path, text: str) -> Scene:
         except NetworkError as exc:
             raise ctx.err(where, _strip_item(str(exc))) from None
 
-    for kind in ("inlet", "outlet", "junction"):
+    for kind in NODES:
         for i, t in enumerate(data.get(kind, [])):
             where = _element_where(kind, t, i, t.get("__origin__", "") + ": " if "__origin__" in t
                                    else "")
@@ -800,6 +803,8 @@ def save_scene(net: Network, path, run=None, output=None, name=None, description
             t["flow" if d["control"] == "flow" else "pressure"] = _schedule_table(d["schedule"])
         elif d["kind"] == "outlet":
             t["pressure"] = _schedule_table(d["schedule"])
+        elif d["kind"] in NODE_ELEMENTS:
+            t.update(NODE_ELEMENTS[d["kind"]].scene_entry(d))
         doc.setdefault(d["kind"], []).append(t)
     for e in net.edges:
         d = net.edge(e)

@@ -157,19 +157,19 @@ def make_work(system, n_fun_vals: int) -> Work:
     n_dir = len(system.dirichlet)
     z = lambda k: np.zeros(k)  # noqa: E731
     return Work(P=z(n_p + n_dir), q=z(len(system.flows)), F=z(n_p), dF=z(nnz),
-                V=z(K.n_cells), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
+                V=z(n_p), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
                 cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
-                ypred=z(n_p), err=z(n_p), Vhist=z(K.n_cells), scale=z(n_p), ydot=z(n_p),
+                ypred=z(n_p), err=z(n_p), Vhist=z(n_p), scale=z(n_p), ydot=z(n_p),
                 funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd),
                 dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p), bq=z(system.n_bnd))
 
 
 def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
     """Output buffer for the interpolated states at ``times`` (sorted)."""
-    row = n_p + n_cells + n_bnd + 1
+    row = 2 * n_p + n_bnd + 1
     n_buf = int(max(1, min(4096, budget_floats // max(row, 1), len(times) or 1)))
     return Out(times=np.ascontiguousarray(times, dtype=float), T=np.zeros(n_buf),
-               Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_cells)),
+               Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_p)),
                B=np.zeros((n_buf, n_bnd)), Q=np.zeros((n_buf, n_bnd)))
 
 
@@ -249,18 +249,21 @@ def _touch(K, A, c, end, B):
 def _nodes_follow(K, A, P, B):
     """Node activity from the channels, and channel ends from the nodes, until settled.
 
-    A free node takes part when it is on a manifold, is a source, is under pressure, or
-    an active channel range reaches it. A node under pressure (or a source) makes the
-    ``B`` end cells of its channels active, since it can push fluid into them; a node at
-    zero pressure cannot, and leaves dry channels alone.
+    A free node takes part when it is on a manifold, is fed by a source (a flow inlet,
+    or a node a flow inlet reaches over manifolds and check valves, ``K.node_fed``), is
+    under pressure, or an active channel range reaches it. A node under pressure, or
+    fed, makes the ``B`` end cells of its channels active, since it can push fluid into
+    them; a node at zero pressure cannot, and leaves dry channels alone. (Before
+    ``node_fed``, a pump into a manifold into a dry channel left the channel dry: the
+    pumped volume was lost and the run reported a mass balance error of 1.)
     """
     n_ch = K.ch_off.size - 1
     nc = K.n_cells
     for j in range(A.node_on.size):
-        on = K.node_lin[j] == 1 or P[nc + j] != 0.0
+        on = K.node_lin[j] == 1 or P[nc + j] != 0.0 or K.node_C[j] > 0.0
         A.node_on[j] = 1 if on else 0
-    for k in range(K.src_row.size):
-        A.node_on[K.src_row[k] - nc] = 1
+        if K.node_fed[j] == 1:
+            A.node_on[j] = 1
     for _ in range(n_ch + 2):
         changed = False
         for c in range(n_ch):
@@ -274,21 +277,12 @@ def _nodes_follow(K, A, P, B):
                 if A.hi[c] == n and jv >= 0 and A.node_on[jv] == 0:
                     A.node_on[jv] = 1
                     changed = True
-            if ju >= 0 and (P[nc + ju] != 0.0 or _is_src(K, ju)) and _touch(K, A, c, 0, B):
+            if ju >= 0 and (P[nc + ju] != 0.0 or K.node_fed[ju] == 1) and _touch(K, A, c, 0, B):
                 changed = True
-            if jv >= 0 and (P[nc + jv] != 0.0 or _is_src(K, jv)) and _touch(K, A, c, 1, B):
+            if jv >= 0 and (P[nc + jv] != 0.0 or K.node_fed[jv] == 1) and _touch(K, A, c, 1, B):
                 changed = True
         if not changed:
             break
-
-
-@jit
-def _is_src(K, j):
-    r = K.n_cells + j
-    for k in range(K.src_row.size):
-        if K.src_row[k] == r:
-            return True
-    return False
 
 
 @jit
@@ -566,21 +560,13 @@ def _clip_nodes(K, A, Wk, y, n_p):
     identity at the solution.
     """
     nc = K.n_cells
+    n_valve = 0
     for j in range(K.node_law.size):
         if K.node_clip_off[j + 1] == K.node_clip_off[j] or A.node_on[j] == 0 or \
                 K.node_src[j] != 0:
             continue
         i = nc + j
-        lo = np.inf
-        hi = -np.inf
-        valve = False
-        for k in range(K.node_clip_off[j], K.node_clip_off[j + 1]):
-            f = K.node_clip[k]
-            o = K.face_L[f] if K.face_R[f] == i else K.face_R[f]
-            v = y[o] if o < n_p else Wk.P[o]
-            lo = min(lo, v)
-            hi = max(hi, v)
-            valve = valve or K.face_kind[f] == CHECK
+        lo, hi, valve = _clip_range(K, Wk, y, j, n_p)
         if not lo <= hi:
             continue
         if valve:
@@ -589,6 +575,7 @@ def _clip_nodes(K, A, Wk, y, n_p):
             # the leak and the channels' ~1e-25 p^4 flux, where Newton steps jumped by
             # 1e10 error-norm units or crept (measured). The increment that counts is the
             # one taken.
+            n_valve += 1
             v = _node_root(K, Wk, y, j, lo, hi, n_p)
             Wk.inc[i] = v - (y[i] - Wk.dx[i])
             y[i] = v
@@ -602,6 +589,46 @@ def _clip_nodes(K, A, Wk, y, n_p):
             if abs(act) > abs(Wk.inc[i]):
                 Wk.inc[i] = act
             y[i] = v
+    if n_valve < 2:
+        return
+    # valve nodes next to each other (valves in series): their exact balances are
+    # coupled, so the sweep is repeated over them (nonlinear Gauss-Seidel) until none
+    # moves -- one sweep left the pair off by the valve's whole opening and Newton
+    # diverged (measured: a source through two check valves into a dry channel)
+    for sweep in range(50):
+        moved = 0.0
+        for j in range(K.node_law.size):
+            if K.node_clip_off[j + 1] == K.node_clip_off[j] or A.node_on[j] == 0 or \
+                    K.node_src[j] != 0:
+                continue
+            i = nc + j
+            lo, hi, valve = _clip_range(K, Wk, y, j, n_p)
+            if not (valve and lo <= hi):
+                continue
+            v = _node_root(K, Wk, y, j, lo, hi, n_p)
+            moved = max(moved, abs(v - y[i]) / max(abs(v), 1.0))
+            Wk.inc[i] += v - y[i]        # (still measured from the previous iterate)
+            y[i] = v
+        if moved <= 1e-14:
+            break
+
+
+@jit
+def _clip_range(K, Wk, y, j, n_p):
+    """Lowest and highest neighbour of free node ``j`` over ``K.node_clip``, and whether
+    one of those faces is a check valve."""
+    i = K.n_cells + j
+    lo = np.inf
+    hi = -np.inf
+    valve = False
+    for k in range(K.node_clip_off[j], K.node_clip_off[j + 1]):
+        f = K.node_clip[k]
+        o = K.face_L[f] if K.face_R[f] == i else K.face_R[f]
+        v = y[o] if o < n_p else Wk.P[o]
+        lo = min(lo, v)
+        hi = max(hi, v)
+        valve = valve or K.face_kind[f] == CHECK
+    return lo, hi, valve
 
 
 @jit
@@ -691,7 +718,8 @@ def _ydot(K, LP, LW, Wk, cnt, n_p):
     for i in range(K.n_cells):
         Wk.ydot[i] = Wk.F[i] / Wk.dV[K.cell_pos[i, 0]]
     for i in range(K.n_cells, n_p):
-        Wk.ydot[i] = 0.0
+        C = K.node_C[i - K.n_cells]
+        Wk.ydot[i] = Wk.F[i] / C if C > 0.0 else 0.0
 
 
 @jit
@@ -1148,7 +1176,7 @@ def _bookable(K, LP, A, Wk, n_p, nodes):
     above every active cell's floor (the leak area, or zero)?"""
     nc = K.n_cells
     for j in range(n_p - nc if nodes else 0):
-        if A.node_on[j] == 0 or Wk.R[nc + j] == 0.0:
+        if A.node_on[j] == 0 or Wk.R[nc + j] == 0.0 or K.node_C[j] > 0.0:
             continue
         c = _imbalance_cell(K, LP, A, j)
         if c >= 0:
@@ -1194,10 +1222,11 @@ def _book(K, LP, A, Wk, st, n_p):
     evaluated iterate for every active cell (``V - R``), the dry volume for the others,
     and each junction's residual imbalance moved into the cell of one of its active
     peeling faces -- or out through the prescribed-pressure boundary its manifolds
-    reach (``Wk.bnew``). A flow inlet is booked as delivering its prescribed rate, its
-    imbalance like a junction's. An imbalance with nowhere to go is added to
-    ``ST.UNBOOKED`` (it only arises at a node cut off from every active cell, where it
-    is zero)."""
+    reach (``Wk.bnew``) over manifolds and check valves, or else into the cell of the
+    nearest node with peeling faces reached over them. A flow inlet is booked as
+    delivering its prescribed rate, its imbalance like a junction's. An imbalance with
+    nowhere to go is added to ``ST.UNBOOKED`` (it only arises at a node cut off from
+    every active cell, where it is zero)."""
     nc = K.n_cells
     n_ch = K.ch_off.size - 1
     for ch in range(n_ch):
@@ -1206,6 +1235,10 @@ def _book(K, LP, A, Wk, st, n_p):
             Wk.V[i] = Wk.V[i] - Wk.R[i]
     for j in range(n_p - nc):
         if A.node_on[j] == 0:
+            continue
+        if K.node_C[j] > 0.0:
+            # a chamber books its own imbalance, like a cell: Vhist + h_b F
+            Wk.V[nc + j] = Wk.V[nc + j] - Wk.R[nc + j]
             continue
         d = -Wk.R[nc + j]
         if d == 0.0:
@@ -1219,7 +1252,14 @@ def _book(K, LP, A, Wk, st, n_p):
             if b >= 0:
                 Wk.bnew[b] -= d
             else:
-                st[ST.UNBOOKED] += abs(d)
+                # a node joined to the channels only through other nodes (a flow inlet
+                # or junction behind check valves): the cell of the nearest such node
+                c = _imbalance_cell(K, LP, A, K.node_bk_node[j]) if K.node_bk_node[j] >= 0 \
+                    else -1
+                if c >= 0:
+                    Wk.V[c] += d
+                else:
+                    st[ST.UNBOOKED] += abs(d)
     _project_cells(K, A, Wk, n_p)
 
 
@@ -1342,6 +1382,12 @@ def _book_storage(K, S, A, Wk, hb, n_p):
                 v = K.cell_Vdry[i]
             Wk.err[i] = v                   # (scratch until the error estimate)
             dv += v - Wk.Vhist[i]
+    nc = K.n_cells
+    for j in range(K.node_C.size):
+        if K.node_C[j] > 0.0:
+            v = K.node_C[j] * Wk.y[nc + j]
+            Wk.err[nc + j] = v
+            dv += v - Wk.Vhist[nc + j]
     _bflux_step(K, A, Wk, n_p)
     db = 0.0
     wsum = 0.0
@@ -1359,6 +1405,9 @@ def _book_storage(K, S, A, Wk, hb, n_p):
         return 0
     for i in range(K.n_cells):
         Wk.V[i] = Wk.err[i]
+    for j in range(K.node_C.size):
+        if K.node_C[j] > 0.0:
+            Wk.V[nc + j] = Wk.err[nc + j]
     for b in range(S.n_dir):
         Wk.bnew[b] += hb * (Wk.bq[b] - Wk.bflux[b])
         if S.bk_ok[b] == 1:
@@ -1394,6 +1443,10 @@ def _project_cells(K, A, Wk, n_p):
             p = _pressure_of_volume(K, i, Wk.V[i], pc)
             if p == p:
                 Wk.y[i] = p
+    nc = K.n_cells
+    for j in range(K.node_C.size):
+        if K.node_C[j] > 0.0:
+            Wk.y[nc + j] = Wk.V[nc + j] / K.node_C[j]      # (chambers: V = C p exactly)
 
 
 @jit
@@ -1550,7 +1603,7 @@ def _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p):
     for i in range(n_p):
         Wk.y[i] = Hi.Y[0, i]
     _zero_inactive(K, A, Wk.y)
-    for i in range(nc):
+    for i in range(n_p):
         Wk.Vhist[i] = Hi.Vh[0, i]
     _set_scale(K, Wk, Wk.y, Hi.Vh[0], st[ST.ATOL_EFF], fo[FO.RTOL], n_p, False)
     ist[IST.STORE_NOW] = 0
@@ -1673,8 +1726,9 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 if m != j:
                     den *= xs[j] - xs[m]
             cv[j] = -num / den * hb
-        for i in range(nc):
+        for i in range(n_p):
             # Vhist = V_1 + sum_{j>=2} c_j (V_j - V_1), exactly V_1 for a state at rest
+            # (cells and chambers; zero for the other nodes)
             v1 = Vh[0, i]
             acc = v1
             for j in range(2, k + 1):
@@ -1778,7 +1832,8 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             for i in range(nc):
                 Wk.err[i] = 0.5 * (Wk.V[i] - Vh[0, i] - h * Wk.F[i])
             for i in range(nc, n_p):
-                Wk.err[i] = 0.0
+                C = K.node_C[i - nc]
+                Wk.err[i] = 0.5 * (Wk.V[i] - Vh[0, i] - h * Wk.F[i]) / C if C > 0.0 else 0.0
         # a cell on a valve's leak floor whose storage is below what its faces pass
         # within the step is algebraic in effect: its sliver of
         # volume follows its neighbours' pressures at once. Like IDA's suppressalg, it
@@ -1852,11 +1907,11 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         for i in range(n_p):
             Y[0, i] = Wk.y[i]
         for r in range(Vh.shape[0] - 1, 0, -1):
-            for i in range(nc):
+            for i in range(n_p):
                 Vh[r, i] = Vh[r - 1, i]
             for b in range(Bh.shape[1]):
                 Bh[r, b] = Bh[r - 1, b]
-        for i in range(nc):
+        for i in range(n_p):
             Vh[0, i] = Wk.V[i]
         for b in range(Bh.shape[1]):
             Bh[0, b] = Wk.bnew[b]

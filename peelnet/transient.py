@@ -266,7 +266,7 @@ class Stepper:
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
         self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
-                           Vh=np.zeros((S.N_HIST - 1, nc)), Bh=np.zeros((S.N_HIST - 1, nb)))
+                           Vh=np.zeros((S.N_HIST - 1, n_p)), Bh=np.zeros((S.N_HIST - 1, nb)))
         self.out = S.make_out(np.asarray(out_times, float), n_p, nc, nb)
         n_ch = len(sysm.channels)
         self.mon = tpl.monitor()
@@ -508,7 +508,8 @@ class Stepper:
 
     @property
     def volumes(self) -> np.ndarray:
-        """Booked cell volumes of the current state (m^3)."""
+        """Booked volumes of the current state (m^3): one per cell, then one per free
+        node (zero but for chambers)."""
         return self.hist.Vh[0]
 
     @property
@@ -664,6 +665,9 @@ def result_meta(system: System, stored: list, p_wet: float) -> dict:
     nodes = {n: dict(index=k, kind=net.node(n)["kind"], pos=net.node(n).get("pos"),
                      control=net.node(n).get("control"))
              for k, n in enumerate(net.nodes)}
+    for n in nodes:
+        if nodes[n]["kind"] == "chamber":
+            nodes[n]["compliance"] = net.node(n)["compliance"]
     edges = {e: dict(index=k, kind=net.edge(e)["kind"], u=net.ends(e)[0], v=net.ends(e)[1])
              for k, e in enumerate(net.edges)}
     valves = {v["name"]: {k: v[k] for k in ("channel", "local_cell", "chi", "coupling",
@@ -1131,7 +1135,7 @@ def _volume_defect(stp: Stepper) -> float:
     A = np.zeros(sysm.n_cells)
     cell_areas(sysm.kern, stp.pressures_ext(stp.y, stp.t), A)
     V = A * sysm.w
-    Vb = stp.volumes
+    Vb = stp.volumes[:sysm.n_cells]          # (chambers hold V = C p exactly)
     scale = max(float(np.abs(Vb).sum()), 1e-300)
     return float(np.abs(V - Vb).sum() / scale)
 

@@ -25,6 +25,7 @@ UNITS = {
     "compliance": "m**2/Pa",
     "flow": "m**3/s",
     "volume": "m**3",
+    "volume_compliance": "m**3/Pa",
     "conductance": "m**3/(Pa*s)",
     "modulus": "Pa",
     "density": "kg/m**3",

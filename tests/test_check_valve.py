@@ -317,3 +317,33 @@ def test_valve_cracking_into_a_dry_channel(crack, rtol):
     if t_c > 0:
         k = int(np.searchsorted(res.t, 0.999 * t_c))
         assert V[k] - V[0] < 1e-9 * V[-1]
+
+
+def test_check_valves_in_series_into_a_dry_channel():
+    """A sine source through two check valves in series into a dry sealed channel: the
+    two valve nodes' exact balances are coupled, and one sweep of them per Newton
+    iterate left the pair off by the valve's opening -- Newton diverged at the second
+    node (t = 2.2 ms, both tolerances). Repeated sweeps converge; fluid passes only while
+    the source exceeds both cracking pressures, and mass balances."""
+    T, crack = 0.2, 1e3
+    src = pn.Function(lambda t: 30e3 * np.sin(2 * np.pi * t / T))
+    net = pn.Network(contact_gap=1e-13)
+    net.add_inlet("in", pressure=src)
+    for n in ("j", "k", "end"):
+        net.add_junction(n)
+    net.add_check_valve("cv1", "in", "j", conductance=G, cracking_pressure=crack)
+    net.add_check_valve("cv2", "j", "k", conductance=G, cracking_pressure=crack)
+    net.add_channel("c", "k", "end", length=20e-3, **CH)
+    t_c = np.arcsin(2 * crack / 30e3) * T / (2 * np.pi)
+    save = np.unique(np.concatenate([[0.99 * t_c], np.linspace(0, 0.4, 41)]))
+    res = pn.simulate(net, 0.4, cells=16, rtol=1e-4, save_at=save)
+    assert res.mass_balance_error() < 1e-12
+    V = res.volume()
+    assert V[-1] > 1e-10
+    k = int(np.searchsorted(res.t, 0.99 * t_c))
+    assert V[k] - V[0] < 1e-9 * V[-1]
+    # the stored volume never falls by more than the interpolation of saved volumes
+    # allows at rtol 1e-4 (2.2e-4 of the change between saves, measured in
+    # test_oscillating_source_through_a_check_valve_never_drains)
+    dV = np.diff(V)
+    assert np.all(dV >= -2.2e-4 * np.abs(dV).max())

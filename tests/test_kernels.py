@@ -24,7 +24,7 @@ def _eval(system, y, t=0.0, jac=True):
     K = system.kern
     P = np.concatenate([y, system.bc_pressures(t)])
     q = system.bc_flows(t)
-    out = dict(F=np.zeros(system.n_p), dF=np.zeros(system.nnz), V=np.zeros(K.n_cells),
+    out = dict(F=np.zeros(system.n_p), dF=np.zeros(system.nnz), V=np.zeros(system.n_p),
                dV=np.zeros(system.nnz), bflux=np.zeros(system.n_bnd))
     cache = [np.zeros(K.n_cells) for _ in range(3)]
     assemble(K, P, q, jac, out["F"], out["dF"], out["V"], out["dV"], out["bflux"], *cache)
@@ -54,7 +54,7 @@ def test_boundary_flux_kernel_matches_assemble():
 def _residual(system, y, hb):
     out, _, _ = _eval(system, y, jac=False)
     r = -hb * out["F"]
-    r[:system.n_cells] += out["V"]
+    r += out["V"]                      # (cells and chambers; zero for junctions)
     return r
 
 
@@ -162,7 +162,7 @@ def test_fused_step_kernel_equals_assemble(seed):
     assemble_step(K, act, P, q, True, hb, hb, vhist, R, Jd, V, bf, np.zeros(K.n_cells),
                   np.zeros(K.n_cells), dVJ, np.zeros(K.n_cells))
     ref_R = -hb * out["F"]
-    ref_R[:K.n_cells] += out["V"] - vhist
+    ref_R[:K.n_cells] += out["V"][:K.n_cells] - vhist
     np.testing.assert_allclose(R, ref_R, rtol=1e-12, atol=1e-12 * np.abs(ref_R).max())
     ref_J = out["dV"] - hb * out["dF"]
     # manifolds inside floating clusters are left to the linear solver

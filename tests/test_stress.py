@@ -127,6 +127,54 @@ def test_pump_manifold_cluster_fills_from_dry():
     assert late.node_pressure("pump")[-1] == pytest.approx(sol.pressure("pump"), rel=1e-3)
 
 
+@pytest.mark.parametrize("edge", ["manifold", "check_valve"])
+def test_pump_through_a_node_edge_into_a_dry_sealed_channel(edge):
+    """A pump into a manifold, or a check valve (1 kPa), into a dry sealed channel: the
+    pump's node reaches the channel only through another node. The channel was left
+    dry -- the manifold run lost every pumped microlitre and reported a mass balance
+    error of 1, the check valve's had a singular matrix at t = 0. Now all the pumped
+    volume is stored, and the pump stands above the channel (by the cracking
+    pressure, through the valve). (The manifold with a 1e-13 m contact gap is the named
+    bug below.)"""
+    Q = 1e-9
+    net = pn.Network(contact_gap=1e-13) if edge == "check_valve" else pn.Network()
+    net.add_inlet("in", flow=Q)
+    net.add_junction("j")
+    net.add_junction("end")
+    if edge == "manifold":
+        net.add_manifold("e", "in", "j", length=10e-3, radius=0.1e-3)
+    else:
+        net.add_check_valve("e", "in", "j", conductance=1e-12, cracking_pressure=1e3)
+    net.add_channel("c", "j", "end", length=20e-3, radius=2.5e-4, compliance=2.11e-12)
+    res = pn.simulate(net, 2.0, cells=16, save_at=np.linspace(0, 2, 11))
+    assert res.mass_balance_error() < 1e-12
+    np.testing.assert_allclose(res.volume() - res.volume()[0], Q * res.t, rtol=1e-9,
+                               atol=1e-20)
+    drop = res.node_pressure("in")[1:] - res.node_pressure("j")[1:]
+    assert np.all(drop > (1e3 if edge == "check_valve" else 0.0))
+    assert np.all(res.node_pressure("j")[1:] > 0)
+
+
+@pytest.mark.xfail(strict=True, reason="bug 'pump cluster behind a sealing contact gap': "
+                   "a pump and a junction joined by a manifold (3.9e-12 m^3/(Pa s)) reach the "
+                   "channel only through its dry end face (2.6e-38 at a 1e-13 m contact "
+                   "gap), a ratio beyond double precision: the cluster's common pressure "
+                   "is held at 0, the pumped volume is booked into the cells and the node "
+                   "pressures stay 0 (268 steps, 170 rejected). Needs the exact scalar "
+                   "balance of a fed cluster, as stepper._node_root does for valve nodes")
+def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
+    net = pn.Network(contact_gap=1e-13)
+    net.add_inlet("in", flow=1e-9)
+    net.add_junction("j")
+    net.add_junction("end")
+    net.add_manifold("e", "in", "j", length=10e-3, radius=0.1e-3)
+    net.add_channel("c", "j", "end", length=20e-3, radius=2.5e-4, compliance=2.11e-12)
+    res = pn.simulate(net, 0.2, cells=16, save_at=np.linspace(0, 0.2, 5))
+    assert res.mass_balance_error() < 1e-12
+    # the junction drives the fluid in, so it stands above the cells next to it
+    assert np.all(res.node_pressure("j")[1:] > res.pressure("c")[1:, 0])
+
+
 def test_pump_into_a_sealed_channel_runs_and_has_no_steady_state():
     """A syringe pump into a sealed dry channel: the transient is well-posed (the volume
     pumped in is stored), the steady state is not -- refused naming the nodes."""

@@ -23,6 +23,7 @@ with outlet leaves); channel 20 mm, r 0.25 mm, a 2.11 mm^2/MPa, water.
     python benchmarks/topology_scaling.py --quick          # 10^2-10^3 only
     python benchmarks/topology_scaling.py --part linear    # factor + solve alone
     python benchmarks/topology_scaling.py --part paired    # 10^4 x 32, alternated
+    python benchmarks/topology_scaling.py --part threads   # Options.threads off vs on
     python benchmarks/topology_scaling.py --plot-only
 
 Writes ``benchmarks/results/topology_scaling.json`` and ``topology_scaling.png``.
@@ -223,6 +224,112 @@ def part_paired(args):
                 out.append(r)
                 print(f"{topo} {size} x 32 {method} round {rnd}: solve {r['solve']:.2f} s, "
                       f"{r['ns_per_cell_iter']:.0f} ns/cell/it", flush=True)
+    return out
+
+
+#: ~10^3 and ~10^4 channels of every topology (the threads comparison)
+THREAD_POINTS = [("ladder", 1024), ("lattice", 23), ("tree", 10),
+                 ("ladder", 10000), ("lattice", 71), ("tree", 13)]
+
+
+def threads_one(topo, size, cells, pairs, t_end):
+    """Threads off against on at one point, in this process: ``pairs`` alternated pairs
+    of whole ``simulate`` calls (the order flipped every pair), then the linear solve
+    alone (factor, cell loop, solve; serial and threaded works of one plan, interleaved).
+    Prints one JSON line."""
+    import os
+
+    import numba
+
+    kw = dict(cells=cells, rtol=1e-3, fields=False, active_set=False)
+    for t in (False, True):       # both loops compiled (or loaded), threads started
+        pn.simulate(ladder_array(70), 1e-3, save_at=[0.0, 1e-3], threads=t, **kw)
+    net = build(topo, size)
+    pn.simulate(net, 1e-6, save_at=[0.0, 1e-6], **kw)     # discretisation and plan kept
+    runs, ref, identical = [], None, True
+    for k in range(pairs):
+        for t in ((False, True) if k % 2 == 0 else (True, False)):
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            res = pn.simulate(net, t_end, save_at=[0.0, t_end], threads=t, **kw)
+            wall = time.perf_counter() - t0
+            st = res.stats
+            runs.append(dict(pair=k, threads=t, wall=wall, solve=st["solve_time"],
+                             steps=st["steps"], newton=st["newton_iterations"],
+                             factorisations=st.get("factorisations"), load1=load,
+                             ns_per_cell_iter=1e9 * st["solve_time"] /
+                             (st["cells"] * st["newton_iterations"])))
+            y = np.concatenate([res.node_p.ravel(), np.atleast_1d(res.volume())])
+            if ref is None:
+                ref = y
+            else:                  # every run the same bits as the first
+                identical &= bool(np.array_equal(y, ref))
+    out = dict(topology=topo, size=size, channels=len(net.channels), cells_per_channel=cells,
+               t_end=t_end, pairs=pairs, runs=runs, identical=identical,
+               threading_layer=numba.threading_layer(), threads=numba.get_num_threads())
+    for key in ("wall", "solve", "ns_per_cell_iter"):
+        for t, name in ((False, "off"), (True, "on")):
+            out[f"{key}_{name}"] = statistics.median(r[key] for r in runs if r["threads"] == t)
+    ratios = [a["wall"] / b["wall"] for a in runs if not a["threads"] for b in runs
+              if b["threads"] and b["pair"] == a["pair"]]
+    out["speedup_wall"] = out["wall_off"] / out["wall_on"]
+    out["speedup_wall_pairs"] = dict(median=statistics.median(ratios), min=min(ratios),
+                                     max=max(ratios))
+    out["linear"] = threads_linear(net, cells)
+    print(json.dumps(out, default=float))
+
+
+def threads_linear(net, cells, rounds=15):
+    """ns per cell of factor, of its cell part (the channel eliminations) and of one
+    solve, serial and threaded works of the same plan interleaved, medians."""
+    sysm, plan, W, act, Jd = _wet_jacobian(net, cells, "sparse")
+    WT = linalg.make_work(plan, threads=True)
+    b = np.ones(sysm.n_p)
+    x = np.zeros(sysm.n_p)
+    calls = {}
+    for name, w in (("off", W), ("on", WT)):
+        cell = linalg._channels_par if name == "on" else linalg._channels
+        calls[name] = {"factor": lambda w=w: linalg.factor(plan, w, Jd, act, 1e-3),
+                       "cells": lambda w=w, cell=cell: cell(plan, w, Jd, act),
+                       "solve": lambda w=w: linalg.solve(plan, w, Jd, b, x, act)}
+    t = {n: {k: [] for k in calls[n]} for n in calls}
+    for name in calls:
+        for fn in calls[name].values():
+            fn()
+    for _ in range(rounds):
+        for k in ("factor", "cells", "solve"):
+            for name in ("off", "on"):
+                t[name][k].append(_t(calls[name][k]))
+    out = {n: {k: 1e9 * statistics.median(v) / sysm.n_cells for k, v in t[n].items()}
+           for n in t}
+    out["speedup"] = {k: out["off"][k] / out["on"][k] for k in out["off"]}
+    return out
+
+
+def part_threads(args):
+    """``Options.threads`` off against on: per point its own process (a fresh heap),
+    whole runs in alternated pairs and the linear solve alone."""
+    out = []
+    for topo, size in THREAD_POINTS:
+        cmd = [sys.executable, __file__, "--threads-one", topo, str(size), str(args.cells[-1]),
+               str(args.rounds), "--t-end", str(args.t_end)]
+        o = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+        if o.returncode:
+            print(f"{topo} {size}: FAILED\n{o.stderr[-800:]}", flush=True)
+            out.append(dict(topology=topo, size=size, error=o.stderr[-800:]))
+            continue
+        r = json.loads(o.stdout.strip().splitlines()[-1])
+        out.append(r)
+        lin = r["linear"]
+        sp = r["speedup_wall_pairs"]
+        print(f"{topo:7s} {r['channels']:6d} ch x {r['cells_per_channel']}: whole call "
+              f"{r['wall_off']:.2f} s off, {r['wall_on']:.2f} s on -> x{r['speedup_wall']:.2f} "
+              f"(pairs {sp['min']:.2f}-{sp['max']:.2f}); ns/cell/it {r['ns_per_cell_iter_off']:.0f}"
+              f" -> {r['ns_per_cell_iter_on']:.0f}; linear ns/cell factor "
+              f"{lin['off']['factor']:.1f} -> {lin['on']['factor']:.1f}, cells "
+              f"{lin['off']['cells']:.1f} -> {lin['on']['cells']:.1f}, solve "
+              f"{lin['off']['solve']:.1f} -> {lin['on']['solve']:.1f}; identical "
+              f"{r['identical']}, {r['threading_layer']} x{r['threads']}", flush=True)
     return out
 
 
@@ -436,11 +543,14 @@ def build_channels(topo, size):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--part", choices=["runs", "linear", "paired"], default="runs",
+    ap.add_argument("--part", choices=["runs", "linear", "paired", "threads"], default="runs",
                     help="runs: the filling runs and steady; linear: the node solve alone, "
                          "sparse and band interleaved; paired: whole runs at 10^4 x 32, "
-                         "sparse and band alternated (both added to the same JSON)")
-    ap.add_argument("--rounds", type=int, default=2)
+                         "sparse and band alternated; threads: Options.threads off against "
+                         "on, whole runs in --rounds alternated pairs at 10^3 and 10^4 "
+                         "channels x the last --cells, and the linear solve alone (all "
+                         "added to the same JSON)")
+    ap.add_argument("--rounds", type=int, default=2, help="alternated pairs (paired, threads)")
     ap.add_argument("--cells", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--largest-cells", type=int, nargs="+", default=[8],
                     help="cells per channel at ~3 x 10^4 channels")
@@ -451,11 +561,27 @@ def main(argv=None):
     ap.add_argument("--resume", action="store_true", help="keep the rows already written")
     ap.add_argument("--plot-only", action="store_true")
     ap.add_argument("--one", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--threads-one", nargs=4, help=argparse.SUPPRESS)
     ap.add_argument("--steady", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
         topo, size, cells, method = args.one
         return one(topo, int(size), int(cells), method, args.t_end, args.steady)
+    if args.threads_one:
+        topo, size, cells, pairs = args.threads_one
+        return threads_one(topo, int(size), int(cells), int(pairs), args.t_end)
+    if args.part == "threads":
+        # its own environment; the file's (that of the runs and linear parts) kept
+        from _common import _default, environment
+
+        path = RESULTS / "topology_scaling.json"
+        points = part_threads(args)
+        data = json.loads(path.read_text())
+        data["threads"] = dict(environment=environment(), t_end=args.t_end, rtol=1e-3,
+                               pairs=args.rounds, cells_per_channel=args.cells[-1],
+                               points=points)
+        path.write_text(json.dumps(data, indent=1, default=_default))
+        return
     if args.part in ("linear", "paired"):
         path = RESULTS / "topology_scaling.json"
         data = json.loads(path.read_text())

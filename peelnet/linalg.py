@@ -39,6 +39,14 @@ into its root row and column (see :func:`_cluster_transform`); the root is the m
 eliminated last. Cost per factorisation and per solve is linear in the number of cells
 (and in the fill of the node factor).
 
+**Threads across channels (off by default).** The channels are independent: each
+one's elimination, and its sweeps in a solve, write only its own cells. With a work
+from ``make_work(plan, threads=True)`` (``simulate(..., threads=True)``) those loops are
+numba ``prange`` loops over blocks of channels of equal work, with the serial
+arithmetic per channel (the same bits); the node factor and solve stay serial. The
+choice is made on the work's type when the caller compiles, so serial runs never
+compile the parallel kernels (cold start) nor start a threading layer.
+
 ``factor`` and ``solve`` are compiled and return a status code; :func:`solve_ref` is a
 scipy ``spsolve`` twin used in the tests.
 """
@@ -51,9 +59,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+import numba
+from numba.extending import overload
+
 from ._jit import jit
 
-__all__ = ["Plan", "make_plan", "make_plan_for", "factor", "solve", "solve_ref", "LinWork", "make_work", "Act",
+__all__ = ["Plan", "make_plan", "make_plan_for", "factor", "solve", "solve_ref", "LinWork",
+           "LinWorkThreads", "make_work", "check_threads", "Act",
            "full_active", "NODE_SOLVER", "PIVOT_TOL"]
 
 #: The active set: per channel the cell range ``lo <= i < hi`` (local indices) that
@@ -124,6 +136,19 @@ Plan = namedtuple("Plan", [
 #: is then held: no flow reaches it).
 LinWork = namedtuple("LinWork", ["m", "dd", "X", "up", "sv", "lu", "wv", "AB", "piv", "z",
                                  "rn", "mode", "nfb", "cl_fix"])
+#: The same with ``blk``, the channel blocks of the threaded loops (see :func:`_split`):
+#: a distinct type, so :func:`factor`, :func:`solve_nodes` and :func:`back_substitute`
+#: compiled for it run the channels in parallel (see :func:`make_work`).
+LinWorkThreads = namedtuple("LinWorkThreads", LinWork._fields + ("blk",))
+
+#: Blocks of channels of a threaded loop (numba hands each thread an equal run of them)
+N_BLOCKS = 64
+
+#: Systems with fewer cells run the threaded loops serially: starting the threads costs
+#: a few microseconds per loop, the work of 500-1000 cells (2 cores, measured: a
+#: 512-cell ladder ran its solve slower threaded, a 1024-cell one 1.25x faster). A
+#: compile-time constant of the threaded kernels.
+PAR_MIN_CELLS = 2048
 
 
 def make_plan_for(system, method=None, fallback="auto") -> Plan:
@@ -430,19 +455,44 @@ def _symbolic(ptr, col, n):
     return rp, cols, diag
 
 
-def make_work(plan: Plan) -> LinWork:
+def check_threads(threads) -> bool:
+    """The ``threads`` switch as a bool; a clear ValueError for anything but a bool."""
+    if not isinstance(threads, (bool, np.bool_)):
+        raise ValueError(f"threads must be True or False, got {threads!r} (the thread count "
+                         "is numba's: NUMBA_NUM_THREADS or numba.set_num_threads)")
+    return bool(threads)
+
+
+def make_work(plan: Plan, threads=False) -> LinWork:
+    """Work arrays of the factor of ``plan``.
+
+    ``threads=True`` (off by default) returns a :data:`LinWorkThreads`, for which the
+    compiled callers run the per-channel loops (Thomas elimination and ``X = T^-1 B`` in
+    :func:`factor`, the cell sweeps of :func:`solve_nodes` and :func:`back_substitute`)
+    as numba ``prange`` loops over the channels. Every channel writes only its own cells
+    and its arithmetic is the serial one, so the results are the same bits. The thread
+    count is numba's for the calling thread: ``NUMBA_NUM_THREADS`` (read when numba is
+    imported; by default the number of CPUs), or less after ``numba.set_num_threads(n)``.
+    The threaded kernels are compiled (or loaded from the cache) only when first used
+    with such a work: serial runs never compile them nor start numba's threading layer
+    (``NUMBA_THREADING_LAYER`` picks one: tbb, omp or workqueue, the first available;
+    workqueue allows one parallel caller at a time)."""
+    threads = check_threads(threads)
     n_nodes = plan.n_nodes
     band = plan.method == BAND or plan.fb == 1
     bw = 2 * plan.kl + plan.ku + 1
-    return LinWork(m=np.zeros(plan.n_cells), dd=np.zeros(plan.n_cells),
-                   X=np.zeros((plan.pos_B.shape[1], plan.n_cells)),
-                   up=np.zeros(plan.n_cells), sv=np.zeros(plan.s_col.size),
-                   lu=np.zeros(plan.lu_col.size), wv=np.zeros(n_nodes),
-                   AB=np.zeros((n_nodes, bw) if band else (0, 1)),
-                   piv=np.zeros(n_nodes if band else 0, np.int64),
-                   z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes),
-                   mode=np.zeros(1, np.int64), nfb=np.zeros(1, np.int64),
-                   cl_fix=np.zeros(plan.cl_root.size, np.int64))
+    W = LinWork(m=np.zeros(plan.n_cells), dd=np.zeros(plan.n_cells),
+                X=np.zeros((plan.pos_B.shape[1], plan.n_cells)),
+                up=np.zeros(plan.n_cells), sv=np.zeros(plan.s_col.size),
+                lu=np.zeros(plan.lu_col.size), wv=np.zeros(n_nodes),
+                AB=np.zeros((n_nodes, bw) if band else (0, 1)),
+                piv=np.zeros(n_nodes if band else 0, np.int64),
+                z=np.zeros(plan.n_cells), rn=np.zeros(n_nodes),
+                mode=np.zeros(1, np.int64), nfb=np.zeros(1, np.int64),
+                cl_fix=np.zeros(plan.cl_root.size, np.int64))
+    if not threads:
+        return W
+    return LinWorkThreads(*W, blk=np.zeros(N_BLOCKS + 1, np.int64))
 
 
 def factor_stats(plan: Plan) -> dict:
@@ -472,63 +522,239 @@ def _tri_solve(o, e, m, rd, up, x):
         x[i] = (x[i] - up[i] * x[i + 1]) * rd[i]
 
 
-@jit
+@jit(inline="always")
+def _channel(c, ch_off, alo, ahi, pos_d, pos_l, pos_u, ch_ncol, pos_B, Jd, m, dd, up, X):
+    """Thomas factorisation of the active cells of channel ``c`` and its rows of
+    ``X = T^-1 B``; status. Writes only the channel's own cell range of ``m``, ``dd``,
+    ``up`` and ``X[k]``, so channels may run in any order, or at once."""
+    o = ch_off[c] + alo[c]
+    e = ch_off[c] + ahi[c]
+    d = Jd[pos_d[o]]
+    rd = 1.0 / d
+    dd[o] = rd
+    m[o] = 0.0
+    check = rd
+    for i in range(o + 1, e):
+        mi = Jd[pos_l[i]] * rd
+        d = Jd[pos_d[i]] - mi * Jd[pos_u[i - 1]]
+        rd = 1.0 / d
+        m[i] = mi
+        dd[i] = rd
+        check += (d + rd) * 0.0     # a zero or non-finite pivot leaves inf or nan
+    if not np.isfinite(check):
+        return SINGULAR_CELL
+    for i in range(o, e - 1):
+        up[i] = Jd[pos_u[i]]
+    # X = T^-1 B, column by column. A column of B is zero above its first coupled
+    # cell (an end node couples to one end cell), so the forward sweep starts there;
+    # two columns (a channel's two end nodes) share one backward sweep.
+    nk = ch_ncol[c]
+    for k in range(nk):
+        Xk = X[k]
+        first = e
+        for i in range(o, e):
+            p = pos_B[i, k]
+            if p >= 0:
+                Xk[i] = Jd[p]
+                if first == e:
+                    first = i
+            else:
+                Xk[i] = 0.0
+        for i in range(max(first, o) + 1, e):
+            Xk[i] -= m[i] * Xk[i - 1]
+        Xk[e - 1] *= dd[e - 1]
+    k = 0
+    while k + 1 < nk:
+        Xa = X[k]
+        Xb = X[k + 1]
+        for i in range(e - 2, o - 1, -1):
+            Xa[i] = (Xa[i] - up[i] * Xa[i + 1]) * dd[i]
+            Xb[i] = (Xb[i] - up[i] * Xb[i + 1]) * dd[i]
+        k += 2
+    if k < nk:
+        Xk = X[k]
+        for i in range(e - 2, o - 1, -1):
+            Xk[i] = (Xk[i] - up[i] * Xk[i + 1]) * dd[i]
+    return OK
+
+
+@jit(inline="always")
 def _channels(P, W, Jd, A):
     """Thomas factorisation of every active channel and ``X = T^-1 B``; status."""
-    m, dd, X, up = W.m, W.dd, W.X, W.up
-    n_ch = P.ch_off.size - 1
-    for c in range(n_ch):
-        if A.hi[c] <= A.lo[c]:
-            continue
-        o = P.ch_off[c] + A.lo[c]
-        e = P.ch_off[c] + A.hi[c]
-        d = Jd[P.pos_d[o]]
-        rd = 1.0 / d
-        dd[o] = rd
-        m[o] = 0.0
-        check = rd
-        for i in range(o + 1, e):
-            mi = Jd[P.pos_l[i]] * rd
-            d = Jd[P.pos_d[i]] - mi * Jd[P.pos_u[i - 1]]
-            rd = 1.0 / d
-            m[i] = mi
-            dd[i] = rd
-            check += (d + rd) * 0.0     # a zero or non-finite pivot leaves inf or nan
-        if not np.isfinite(check):
-            return SINGULAR_CELL
-        for i in range(o, e - 1):
-            up[i] = Jd[P.pos_u[i]]
-        # X = T^-1 B, column by column. A column of B is zero above its first coupled
-        # cell (an end node couples to one end cell), so the forward sweep starts there;
-        # two columns (a channel's two end nodes) share one backward sweep.
-        nk = P.ch_ncol[c]
-        for k in range(nk):
-            Xk = X[k]
-            first = e
-            for i in range(o, e):
-                p = P.pos_B[i, k]
-                if p >= 0:
-                    Xk[i] = Jd[p]
-                    if first == e:
-                        first = i
-                else:
-                    Xk[i] = 0.0
-            for i in range(max(first, o) + 1, e):
-                Xk[i] -= m[i] * Xk[i - 1]
-            Xk[e - 1] *= dd[e - 1]
-        k = 0
-        while k + 1 < nk:
-            Xa = X[k]
-            Xb = X[k + 1]
-            for i in range(e - 2, o - 1, -1):
-                Xa[i] = (Xa[i] - up[i] * Xa[i + 1]) * dd[i]
-                Xb[i] = (Xb[i] - up[i] * Xb[i + 1]) * dd[i]
-            k += 2
-        if k < nk:
-            Xk = X[k]
-            for i in range(e - 2, o - 1, -1):
-                Xk[i] = (Xk[i] - up[i] * Xk[i + 1]) * dd[i]
+    for c in range(P.ch_off.size - 1):
+        if A.hi[c] > A.lo[c]:
+            if _channel(c, P.ch_off, A.lo, A.hi, P.pos_d, P.pos_l, P.pos_u, P.ch_ncol,
+                        P.pos_B, Jd, W.m, W.dd, W.up, W.X) != OK:
+                return SINGULAR_CELL
     return OK
+
+
+@jit(inline="always")
+def _channel_forward(c, ch_off, alo, ahi, b, x, m, dd, up):
+    """``x = T^-1 b`` on the active cells of channel ``c``, 0 on its others."""
+    o = ch_off[c]
+    e = ch_off[c + 1]
+    lo = o + alo[c]
+    hi = o + ahi[c]
+    for i in range(o, e):
+        x[i] = b[i] if lo <= i < hi else 0.0
+    if hi > lo:
+        _tri_solve(lo, hi, m, dd, up, x)
+
+
+@jit(inline="always")
+def _cells_forward(P, W, b, x, A):
+    """First part of :func:`solve_nodes`: ``x_cells = T^-1 b_cells``, channel by channel."""
+    for c in range(P.ch_off.size - 1):
+        _channel_forward(c, P.ch_off, A.lo, A.hi, b, x, W.m, W.dd, W.up)
+
+
+@jit(inline="always")
+def _channel_back(c, ch_off, alo, ahi, ch_ncol, ch_col, nc, X, x):
+    """``x_cells -= X x_nodes`` on the active cells of channel ``c``."""
+    lo = ch_off[c] + alo[c]
+    hi = ch_off[c] + ahi[c]
+    for k in range(ch_ncol[c]):
+        xn = x[nc + ch_col[c, k]]
+        Xk = X[k]
+        for i in range(lo, hi):
+            x[i] -= Xk[i] * xn
+
+
+@jit(inline="always")
+def _cells_back(P, W, x, A):
+    """:func:`back_substitute`, channel by channel."""
+    for c in range(P.ch_off.size - 1):
+        _channel_back(c, P.ch_off, A.lo, A.hi, P.ch_ncol, P.ch_col, P.n_cells, W.X, x)
+
+
+# ---------------------------------------------------------------------------------------
+# threads across channels (off by default; see make_work)
+# ---------------------------------------------------------------------------------------
+
+@jit
+def _split(P, A, blk):
+    """``blk[0..nb]``: channel boundaries of ``nb = blk.size - 1`` consecutive blocks of
+    about equal work (active cells plus 4 per channel). numba gives each thread an equal
+    run of a parallel loop's indices: over channels, a tree filling its deepest level
+    (its last half of channels) would leave one thread idle; over such blocks each
+    thread gets its share of the active cells."""
+    n_ch = P.ch_off.size - 1
+    nb = blk.size - 1
+    tot = 0
+    for c in range(n_ch):
+        tot += max(A.hi[c] - A.lo[c], 0) + 4
+    blk[0] = 0
+    b = 1
+    acc = 0
+    for c in range(n_ch):
+        acc += max(A.hi[c] - A.lo[c], 0) + 4
+        while b < nb and acc * nb >= b * tot:
+            blk[b] = c + 1
+            b += 1
+    while b <= nb:
+        blk[b] = n_ch
+        b += 1
+
+
+@jit(parallel=True)
+def _channels_par(P, W, Jd, A):
+    """:func:`_channels` with blocks of channels shared among threads (the same
+    arithmetic per channel, so the same bits); serial below :data:`PAR_MIN_CELLS`
+    cells; status."""
+    if P.n_cells < PAR_MIN_CELLS:
+        return _channels(P, W, Jd, A)
+    ch_off, alo, ahi = P.ch_off, A.lo, A.hi
+    pos_d, pos_l, pos_u, ch_ncol, pos_B = P.pos_d, P.pos_l, P.pos_u, P.ch_ncol, P.pos_B
+    m, dd, up, X, blk = W.m, W.dd, W.up, W.X, W.blk
+    _split(P, A, blk)
+    bad = 0
+    for j in numba.prange(blk.size - 1):
+        f = 0
+        for c in range(blk[j], blk[j + 1]):
+            if ahi[c] > alo[c] and f == 0:
+                if _channel(c, ch_off, alo, ahi, pos_d, pos_l, pos_u, ch_ncol, pos_B, Jd,
+                            m, dd, up, X) != OK:
+                    f = 1
+        bad += f
+    return SINGULAR_CELL if bad > 0 else OK
+
+
+@jit(parallel=True)
+def _cells_forward_par(P, W, b, x, A):
+    """:func:`_cells_forward` with blocks of channels shared among threads."""
+    if P.n_cells < PAR_MIN_CELLS:
+        _cells_forward(P, W, b, x, A)
+        return
+    ch_off, alo, ahi = P.ch_off, A.lo, A.hi
+    m, dd, up, blk = W.m, W.dd, W.up, W.blk
+    _split(P, A, blk)
+    for j in numba.prange(blk.size - 1):
+        for c in range(blk[j], blk[j + 1]):
+            _channel_forward(c, ch_off, alo, ahi, b, x, m, dd, up)
+
+
+@jit(parallel=True)
+def _cells_back_par(P, W, x, A):
+    """:func:`_cells_back` with blocks of channels shared among threads."""
+    if P.n_cells < PAR_MIN_CELLS:
+        _cells_back(P, W, x, A)
+        return
+    ch_off, alo, ahi, ch_ncol, ch_col = P.ch_off, A.lo, A.hi, P.ch_ncol, P.ch_col
+    nc = P.n_cells
+    X, blk = W.X, W.blk
+    _split(P, A, blk)
+    for j in numba.prange(blk.size - 1):
+        for c in range(blk[j], blk[j + 1]):
+            _channel_back(c, ch_off, alo, ahi, ch_ncol, ch_col, nc, X, x)
+
+
+def _threaded(W) -> bool:
+    """Whether the numba type of a LinWork is the threaded one (its ``blk`` field):
+    the choice of kernel is made on the type, when the caller is compiled, so a caller
+    compiled for the serial work never compiles (or loads) a parallel kernel."""
+    if isinstance(W, numba.types.BaseNamedTuple):
+        return "blk" in W.fields
+    if isinstance(W, numba.types.StructRef):
+        return "blk" in W.field_dict
+    return False
+
+
+def _eliminate(P, W, Jd, A):
+    """Compiled code only: :func:`_channels` or :func:`_channels_par` by the type of
+    ``W``."""
+    raise NotImplementedError
+
+
+def _forward(P, W, b, x, A):
+    """Compiled code only: :func:`_cells_forward` or its threaded twin."""
+    raise NotImplementedError
+
+
+def _back(P, W, x, A):
+    """Compiled code only: :func:`_cells_back` or its threaded twin."""
+    raise NotImplementedError
+
+
+@overload(_eliminate, inline="always")
+def _eliminate_impl(P, W, Jd, A):
+    if _threaded(W):
+        return lambda P, W, Jd, A: _channels_par(P, W, Jd, A)
+    return lambda P, W, Jd, A: _channels(P, W, Jd, A)
+
+
+@overload(_forward, inline="always")
+def _forward_impl(P, W, b, x, A):
+    if _threaded(W):
+        return lambda P, W, b, x, A: _cells_forward_par(P, W, b, x, A)
+    return lambda P, W, b, x, A: _cells_forward(P, W, b, x, A)
+
+
+@overload(_back, inline="always")
+def _back_impl(P, W, x, A):
+    if _threaded(W):
+        return lambda P, W, x, A: _cells_back_par(P, W, x, A)
+    return lambda P, W, x, A: _cells_back(P, W, x, A)
 
 
 @jit
@@ -767,7 +993,7 @@ def factor(P, W, Jd, A, hb):
     ``hb`` scales the floating clusters' internal manifolds (not in ``Jd``; see
     :func:`_cluster_transform`). The sparse node factor falls back to the band one when
     a pivot check fails and the band storage exists (``W.nfb`` counts it)."""
-    code = _channels(P, W, Jd, A)
+    code = _eliminate(P, W, Jd, A)
     if code != OK or P.n_nodes == 0:
         return code
     _schur_values(P, W, Jd, A)
@@ -792,17 +1018,8 @@ def solve_nodes(P, W, Jd, b, x, A):
     between the two the node increments may be changed (the stepper's potential-space
     node update), and the cell increments then follow consistently.
     """
-    n_ch = P.ch_off.size - 1
     nc = P.n_cells
-    for c in range(n_ch):
-        o = P.ch_off[c]
-        e = P.ch_off[c + 1]
-        lo = o + A.lo[c]
-        hi = o + A.hi[c]
-        for i in range(o, e):
-            x[i] = b[i] if lo <= i < hi else 0.0
-        if hi > lo:
-            _tri_solve(lo, hi, W.m, W.dd, W.up, x)
+    _forward(P, W, b, x, A)
     n = P.n_nodes
     if n == 0:
         return
@@ -838,18 +1055,9 @@ def solve_nodes(P, W, Jd, b, x, A):
 @jit
 def back_substitute(P, W, x, A):
     """Second half of :func:`solve`: ``x_cells -= X x_nodes`` (active cells)."""
-    n_ch = P.ch_off.size - 1
-    nc = P.n_cells
     if P.n_nodes == 0:
         return
-    for c in range(n_ch):
-        lo = P.ch_off[c] + A.lo[c]
-        hi = P.ch_off[c] + A.hi[c]
-        for k in range(P.ch_ncol[c]):
-            xn = x[nc + P.ch_col[c, k]]
-            Xk = W.X[k]
-            for i in range(lo, hi):
-                x[i] -= Xk[i] * xn
+    _back(P, W, x, A)
 
 
 @jit

@@ -21,7 +21,7 @@ from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
 from .errors import SolverError
 from .kernels import assemble, cell_areas, snapshot_rows
-from .linalg import full_active, make_plan_for, make_work as make_lin_work
+from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import JUMP_FRACTION, Function
 
@@ -100,6 +100,14 @@ class Options:
         residual per step). ``"flux"``: volumes booked from the fluxes of the converged
         iterate (one more residual per step, a tight Newton); also used for 20 steps
         after a storage-booked step fails, and for steps whose boundary flows are zero.
+    threads : bool
+        Run the per-channel loops of the linear solve (the channels' Thomas
+        eliminations, their cell sweeps) on numba threads (``prange``), off by default.
+        Same results to the bit. Pays from ~10^3 channels (smaller systems run serially
+        anyway); the rest of a Newton iteration stays serial, so a whole run gains
+        much less than the solve (see the README, "Any topology"). Threads: numba's
+        (``NUMBA_NUM_THREADS``, default all CPUs, or ``numba.set_num_threads``); the
+        first run with threads compiles (then caches) a second copy of the loop.
     """
 
     method: str = "bdf"
@@ -121,6 +129,7 @@ class Options:
     buffer_cells: int = 2
     jump_fraction: float = JUMP_FRACTION
     booking: str = "storage"
+    threads: bool = False
 
     def check(self):
         if self.method not in S.METHODS:
@@ -146,6 +155,7 @@ class Options:
         if self.fixed_step is not None and not (math.isfinite(self.fixed_step)
                                                 and self.fixed_step > 0):
             raise ValueError(f"fixed_step must be a positive time, got {self.fixed_step!r}")
+        check_threads(self.threads)
         return self
 
 
@@ -251,7 +261,7 @@ class Stepper:
         if "plan" not in sysm.memo:
             sysm.memo["plan"] = make_plan_for(sysm)
         self.plan = sysm.memo["plan"]
-        self.lin = make_lin_work(self.plan)
+        self.lin = make_lin_work(self.plan, threads=self.options.threads)
         if "stepper" not in sysm.memo:
             sysm.memo["stepper"] = _StepperTemplate(sysm)
         tpl = sysm.memo["stepper"]
@@ -477,9 +487,9 @@ class Stepper:
             if (y0[o:e] > pwet).any():
                 M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
         t_c = _time.perf_counter()
-        compiled = bool(S.advance.overloads)   # (``signatures`` hashes every type: 0.1 ms)
+        compiled = len(S.advance.overloads)    # (``signatures`` hashes every type: 0.1 ms)
         status = self.advance_to(t0)            # the consistent start (compiles once)
-        if not compiled:
+        if len(S.advance.overloads) != compiled:    # (once more for threads=True)
             self.compile_time = _time.perf_counter() - t_c
             self.solve_time = 0.0
         if status != S.DONE:

@@ -1,0 +1,154 @@
+"""Threads across channels (``Options.threads``, ``linalg.make_work(plan, threads=True)``):
+the threaded channel loops give the serial results to the bit, are compiled only when
+asked for, and the switch is validated."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import peelnet as pn
+from peelnet import linalg
+from peelnet.discretise import discretise
+from peelnet.transient import Options
+
+from netgen import binary_tree, ladder_array, random_network, square_lattice
+from test_linalg import _jacobian, valved_lattice
+
+#: above linalg.PAR_MIN_CELLS cells (smaller systems run the threaded loops serially)
+NETS = {
+    "ladder": (lambda: ladder_array(80), 32),          # 2560 cells
+    "lattice": (lambda: square_lattice(8), 24),        # 114 channels, 2736 cells
+    "tree": (lambda: binary_tree(7), 20),              # 127 channels, 2540 cells
+    "valves": (lambda: valved_lattice(8), 24),         # band fallback storage
+    "random": (lambda: random_network(2, n_channels=120, n_manifolds=10), 24),
+}
+
+
+def _both(system, Jd, act, method=None):
+    """Factor and solve with the serial and the threaded work; (status, x, work) each."""
+    plan = linalg.make_plan_for(system, method=method)
+    assert system.n_cells >= linalg.PAR_MIN_CELLS
+    b = np.random.default_rng(1).normal(size=system.n_p) * 1e3
+    out = []
+    for threads in (False, True):
+        W = linalg.make_work(plan, threads=threads)
+        assert isinstance(W, linalg.LinWorkThreads) == threads
+        code = linalg.factor(plan, W, Jd, act, 1e-2)
+        x = np.full(system.n_p, np.nan)
+        if code == 0:
+            linalg.solve(plan, W, Jd, b, x, act)
+        out.append((code, x, W))
+    return out
+
+
+def _same_bits(serial, threaded):
+    (c0, x0, W0), (c1, x1, W1) = serial, threaded
+    assert c0 == c1
+    for f in linalg.LinWork._fields:
+        assert np.array_equal(getattr(W0, f), getattr(W1, f), equal_nan=True), f
+    assert np.array_equal(x0.view(np.int64), x1.view(np.int64))   # bits, signed zeros too
+
+
+@pytest.mark.parametrize("name", sorted(NETS))
+def test_threaded_factor_and_solve_are_bitwise_serial(name):
+    build, cells = NETS[name]
+    system = discretise(build(), cells=cells)
+    Jd = _jacobian(system, 7)
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    serial, threaded = _both(system, Jd, act)
+    assert serial[0] == 0
+    _same_bits(serial, threaded)
+
+
+@pytest.mark.parametrize("name", ["lattice", "tree", "valves"])
+def test_threaded_active_subsets_are_bitwise_serial(name):
+    """Part of the cells and nodes out (lopsided: the active channels bunched in the
+    last third, as a tree filling its deepest level), sparse and band node solves."""
+    build, cells = NETS[name]
+    system = discretise(build(), cells=cells)
+    Jd = _jacobian(system, 8)
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    rng = np.random.default_rng(8)
+    n_ch = act.hi.size
+    act.hi[: 2 * n_ch // 3] = 0
+    act.hi[2 * n_ch // 3:] = rng.integers(0, cells + 1, n_ch - 2 * n_ch // 3)
+    act.node_on[rng.random(act.node_on.size) < 0.3] = 0
+    for method in ("sparse", "band"):
+        serial, threaded = _both(system, Jd, act, method)
+        assert serial[0] == 0
+        _same_bits(serial, threaded)
+
+
+def test_threaded_singular_cell_status():
+    system = discretise(ladder_array(80), cells=32)
+    Jd = _jacobian(system, 9)
+    plan = linalg.make_plan_for(system)
+    Jd[plan.pos_d[plan.ch_off[57] + 3]] = np.nan       # one bad pivot in channel 57
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    for threads in (False, True):
+        W = linalg.make_work(plan, threads=threads)
+        assert linalg.factor(plan, W, Jd, act, 1e-2) == linalg.SINGULAR_CELL
+
+
+def test_blocks_cover_the_channels_with_equal_work():
+    system = discretise(binary_tree(9), cells=16)
+    plan = linalg.make_plan_for(system)
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    act.hi[: act.hi.size // 2] = 0                     # only the deepest level active
+    blk = np.zeros(linalg.N_BLOCKS + 1, np.int64)
+    linalg._split(plan, act, blk)
+    assert blk[0] == 0 and blk[-1] == act.hi.size and np.all(np.diff(blk) >= 0)
+    w = np.maximum(act.hi - act.lo, 0) + 4
+    per = np.add.reduceat(np.append(w, 0), blk[:-1])[: linalg.N_BLOCKS]
+    per[np.diff(blk) == 0] = 0
+    half = linalg.N_BLOCKS // 2                        # two threads: a half each
+    assert abs(per[:half].sum() - per[half:].sum()) <= 2 * w.max()
+
+
+def test_simulate_with_threads_gives_the_same_run():
+    net = ladder_array(70)                             # 2240 cells
+    runs = [pn.simulate(net, 0.02, cells=32, save_at=[0.004, 0.01, 0.02], threads=t)
+            for t in (False, True)]
+    a, b = runs
+    assert a.stats["steps"] == b.stats["steps"]
+    assert a.stats["newton_iterations"] == b.stats["newton_iterations"]
+    for c in ("c0", "c35", "c69"):
+        assert np.array_equal(a.pressure(c), b.pressure(c))
+    assert np.array_equal(a.node_pressure("a1"), b.node_pressure("a1"))
+
+
+@pytest.mark.parametrize("bad", [1, 2, "yes", None, 1.0])
+def test_threads_option_is_validated(bad):
+    with pytest.raises(ValueError, match="threads must be True or False"):
+        Options(threads=bad).check()
+    with pytest.raises(ValueError, match="threads"):
+        pn.simulate(ladder_array(2), 1e-3, cells=4, threads=bad)
+    with pytest.raises(ValueError, match="threads"):
+        linalg.make_work(linalg.make_plan_for(discretise(ladder_array(2), 4)), threads=bad)
+    assert Options().threads is False and Options(threads=np.bool_(True)).check()
+
+
+def test_serial_runs_never_touch_the_threaded_kernels():
+    """Cold start: a run with threads off compiles (or loads) no parallel kernel and
+    starts no threading layer (a fresh process; the compiled cache is shared)."""
+    code = (
+        "import numba, peelnet as pn\n"
+        "from peelnet import linalg\n"
+        "import sys; sys.path.insert(0, %r)\n"
+        "from netgen import ladder_array\n"
+        "pn.simulate(ladder_array(70), 2e-3, cells=32, save_at=[2e-3])\n"
+        "assert not linalg._channels_par.overloads, 'compiled'\n"
+        "assert not linalg._cells_forward_par.overloads, 'compiled'\n"
+        "assert not linalg._cells_back_par.overloads, 'compiled'\n"
+        "try:\n"
+        "    numba.threading_layer()\n"
+        "    raise SystemExit('threading layer started')\n"
+        "except ValueError:\n"
+        "    pass\n"
+    ) % str(Path(__file__).parent)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]

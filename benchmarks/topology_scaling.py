@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -237,8 +238,6 @@ def threads_one(topo, size, cells, pairs, t_end):
     of whole ``simulate`` calls (the order flipped every pair), then the linear solve
     alone (factor, cell loop, solve; serial and threaded works of one plan, interleaved).
     Prints one JSON line."""
-    import os
-
     import numba
 
     kw = dict(cells=cells, rtol=1e-3, fields=False, active_set=False)
@@ -249,14 +248,17 @@ def threads_one(topo, size, cells, pairs, t_end):
     runs, ref, identical = [], None, True
     for k in range(pairs):
         for t in ((False, True) if k % 2 == 0 else (True, False)):
-            load = os.getloadavg()[0]
+            busy0, self0 = _busy(), _self_cpu()
             t0 = time.perf_counter()
             res = pn.simulate(net, t_end, save_at=[0.0, t_end], threads=t, **kw)
             wall = time.perf_counter() - t0
+            # the cores the other processes kept busy during the run (of os.cpu_count())
+            others = ((_busy() - busy0) - (_self_cpu() - self0)) / wall
             st = res.stats
             runs.append(dict(pair=k, threads=t, wall=wall, solve=st["solve_time"],
                              steps=st["steps"], newton=st["newton_iterations"],
-                             factorisations=st.get("factorisations"), load1=load,
+                             factorisations=st.get("factorisations"),
+                             other_cores=others, load1=os.getloadavg()[0],
                              ns_per_cell_iter=1e9 * st["solve_time"] /
                              (st["cells"] * st["newton_iterations"])))
             y = np.concatenate([res.node_p.ravel(), np.atleast_1d(res.volume())])
@@ -273,10 +275,25 @@ def threads_one(topo, size, cells, pairs, t_end):
     ratios = [a["wall"] / b["wall"] for a in runs if not a["threads"] for b in runs
               if b["threads"] and b["pair"] == a["pair"]]
     out["speedup_wall"] = out["wall_off"] / out["wall_on"]
+    # (per run: /proc/stat counts in 10 ms ticks, coarse for short runs)
+    out["other_cores_mean"] = (sum(r["other_cores"] * r["wall"] for r in runs) /
+                               sum(r["wall"] for r in runs))
     out["speedup_wall_pairs"] = dict(median=statistics.median(ratios), min=min(ratios),
                                      max=max(ratios))
     out["linear"] = threads_linear(net, cells)
     print(json.dumps(out, default=float))
+
+
+def _busy():
+    """CPU seconds all processes spent busy since boot (``/proc/stat``)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:9]]
+    return (sum(v) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def _self_cpu():
+    t = os.times()
+    return t.user + t.system
 
 
 def threads_linear(net, cells, rounds=15):
@@ -329,7 +346,8 @@ def part_threads(args):
               f"{lin['off']['factor']:.1f} -> {lin['on']['factor']:.1f}, cells "
               f"{lin['off']['cells']:.1f} -> {lin['on']['cells']:.1f}, solve "
               f"{lin['off']['solve']:.1f} -> {lin['on']['solve']:.1f}; identical "
-              f"{r['identical']}, {r['threading_layer']} x{r['threads']}", flush=True)
+              f"{r['identical']}, {r['threading_layer']} x{r['threads']}; other processes "
+              f"kept {r['other_cores_mean']:.2f} cores busy", flush=True)
     return out
 
 
@@ -551,6 +569,8 @@ def main(argv=None):
                          "channels x the last --cells, and the linear solve alone (all "
                          "added to the same JSON)")
     ap.add_argument("--rounds", type=int, default=2, help="alternated pairs (paired, threads)")
+    ap.add_argument("--key", default="threads",
+                    help="JSON key of --part threads (e.g. one per OMP_WAIT_POLICY)")
     ap.add_argument("--cells", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--largest-cells", type=int, nargs="+", default=[8],
                     help="cells per channel at ~3 x 10^4 channels")
@@ -577,9 +597,12 @@ def main(argv=None):
         path = RESULTS / "topology_scaling.json"
         points = part_threads(args)
         data = json.loads(path.read_text())
-        data["threads"] = dict(environment=environment(), t_end=args.t_end, rtol=1e-3,
-                               pairs=args.rounds, cells_per_channel=args.cells[-1],
-                               points=points)
+        env = {k: os.environ[k] for k in ("OMP_WAIT_POLICY", "NUMBA_THREADING_LAYER",
+                                          "NUMBA_NUM_THREADS") if k in os.environ}
+        data[args.key] = dict(environment=dict(environment(), **env), t_end=args.t_end,
+                              rtol=1e-3, pairs=args.rounds, cells_per_channel=args.cells[-1],
+                              command=" ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+                              points=points)
         path.write_text(json.dumps(data, indent=1, default=_default))
         return
     if args.part in ("linear", "paired"):

@@ -53,6 +53,7 @@ scipy ``spsolve`` twin used in the tests.
 
 from __future__ import annotations
 
+import os
 from collections import namedtuple
 
 import numpy as np
@@ -463,6 +464,35 @@ def check_threads(threads) -> bool:
     return bool(threads)
 
 
+def _start_threads():
+    """Start numba's threading layer, once per process, for the threaded kernels.
+
+    GNU OpenMP (numba's ``omp`` layer, the one available here) lets a worker that waits
+    for the next parallel loop spin first (``GOMP_SPINCOUNT`` 300000 unless
+    ``OMP_WAIT_POLICY`` is set; 0 when it is passive). While another process held
+    one of the 2 cores, that spinning and the thread it pushed off its core made a
+    10^3-channel run 4-9x *slower* threaded than serial (the solve alone 20-40x);
+    with passive waiting the same runs were 1.0-1.05x faster, and on an idle machine
+    passive was as fast as spinning (1.1-1.15x; ``benchmarks/topology_scaling.py --part
+    threads``). So unless ``OMP_WAIT_POLICY`` is set, the layer is started with
+    ``OMP_WAIT_POLICY=passive``: libgomp reads it once, when numba loads it, and the
+    variable is removed again (child processes do not inherit it). A layer already
+    started (by other parallel numba code) keeps its policy."""
+    try:
+        numba.threading_layer()
+        return
+    except ValueError:                     # not started yet
+        pass
+    mine = "OMP_WAIT_POLICY" not in os.environ
+    if mine:
+        os.environ["OMP_WAIT_POLICY"] = "passive"
+    try:
+        numba.get_num_threads()            # starts the layer
+    finally:
+        if mine:
+            os.environ.pop("OMP_WAIT_POLICY", None)
+
+
 def make_work(plan: Plan, threads=False) -> LinWork:
     """Work arrays of the factor of ``plan``.
 
@@ -476,8 +506,12 @@ def make_work(plan: Plan, threads=False) -> LinWork:
     The threaded kernels are compiled (or loaded from the cache) only when first used
     with such a work: serial runs never compile them nor start numba's threading layer
     (``NUMBA_THREADING_LAYER`` picks one: tbb, omp or workqueue, the first available;
-    workqueue allows one parallel caller at a time)."""
+    workqueue allows one parallel caller at a time). The first threaded work starts the
+    layer, with passive waiting unless ``OMP_WAIT_POLICY`` says otherwise (see
+    :func:`_start_threads`)."""
     threads = check_threads(threads)
+    if threads:
+        _start_threads()
     n_nodes = plan.n_nodes
     band = plan.method == BAND or plan.fb == 1
     bw = 2 * plan.kl + plan.ku + 1

@@ -2,6 +2,8 @@
 the threaded channel loops give the serial results to the bit, are compiled only when
 asked for, and the switch is validated."""
 
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -152,3 +154,28 @@ def test_serial_runs_never_touch_the_threaded_kernels():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_threads_start_with_passive_waiting():
+    """The first threaded work starts numba's threading layer with
+    OMP_WAIT_POLICY=passive (spinning workers made runs several times slower on a
+    shared 2-core machine) and leaves the environment as it was; libgomp reports the
+    spin count it took from it (OMP_DISPLAY_ENV)."""
+    code = (
+        "import os, numba\n"
+        "from peelnet import linalg\n"
+        "from peelnet.discretise import discretise\n"
+        "import sys; sys.path.insert(0, %r)\n"
+        "from netgen import ladder_array\n"
+        "linalg.make_work(linalg.make_plan_for(discretise(ladder_array(2), 4)), threads=True)\n"
+        "print(numba.threading_layer(), os.environ.get('OMP_WAIT_POLICY'))\n"
+    ) % str(Path(__file__).parent)
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    env["OMP_DISPLAY_ENV"] = "verbose"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    layer, policy = r.stdout.split()
+    assert policy == "None"                        # removed again
+    if layer == "omp":
+        assert re.search(r"GOMP_SPINCOUNT = '0'", r.stderr), r.stderr    # unset: 300000

@@ -101,13 +101,17 @@ class Options:
         iterate (one more residual per step, a tight Newton); also used for 20 steps
         after a storage-booked step fails, and for steps whose boundary flows are zero.
     threads : bool
-        Run the per-channel loops of the linear solve (the channels' Thomas
-        eliminations, their cell sweeps) on numba threads (``prange``), off by default.
-        Same results to the bit. Pays from ~10^3 channels (smaller systems run serially
-        anyway); the rest of a Newton iteration stays serial, so a whole run gains
-        much less than the solve (see the README, "Any topology"). Threads: numba's
-        (``NUMBA_NUM_THREADS``, default all CPUs, or ``numba.set_num_threads``); the
-        first run with threads compiles (then caches) a second copy of the loop.
+        A plain switch, off by default: ``True`` runs the per-channel loops of the
+        linear solve (the channels' Thomas eliminations, their cell sweeps) on numba
+        threads (``prange``). Only ``True`` or ``False`` (or a numpy bool) is accepted:
+        anything else, a thread count included, is a ValueError naming ``threads``. The
+        thread count is numba's (``NUMBA_NUM_THREADS``, default all CPUs, or
+        ``numba.set_num_threads``). Same results to the bit. Systems below 2048 cells
+        run the loops serially anyway; the rest of a Newton iteration stays serial, so a
+        whole run gains much less than the solve: on 2 cores, measured 1.0-1.05x at
+        ~10^3 channels and 1.06-1.13x at ~10^4 (the linear solve alone up to ~2x; see
+        the README, "Threads across channels"). The first run with threads compiles
+        (then caches) a second copy of the loop and starts numba's threading layer.
     """
 
     method: str = "bdf"

@@ -122,15 +122,22 @@ def test_simulate_with_threads_gives_the_same_run():
     assert np.array_equal(a.node_pressure("a1"), b.node_pressure("a1"))
 
 
-@pytest.mark.parametrize("bad", [1, 2, "yes", None, 1.0])
+@pytest.mark.parametrize("bad", [0, 1, 2, np.int64(1), "yes", "False", None, 1.0])
 def test_threads_option_is_validated(bad):
     with pytest.raises(ValueError, match="threads must be True or False"):
         Options(threads=bad).check()
-    with pytest.raises(ValueError, match="threads"):
+    with pytest.raises(ValueError, match="threads must be True or False"):
         pn.simulate(ladder_array(2), 1e-3, cells=4, threads=bad)
-    with pytest.raises(ValueError, match="threads"):
+    with pytest.raises(ValueError, match="threads must be True or False"):
         linalg.make_work(linalg.make_plan_for(discretise(ladder_array(2), 4)), threads=bad)
-    assert Options().threads is False and Options(threads=np.bool_(True)).check()
+
+
+def test_threads_option_is_a_bool_off_by_default():
+    assert Options().threads is False
+    assert Options().check().threads is False
+    assert Options(threads=True).check().threads is True
+    assert Options(threads=np.bool_(True)).check().threads      # numpy bools pass too
+    assert linalg.check_threads(np.bool_(False)) is False       # ... as plain bools
 
 
 def test_serial_runs_never_touch_the_threaded_kernels():

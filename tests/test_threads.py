@@ -26,7 +26,22 @@ NETS = {
     "tree": (lambda: binary_tree(7), 20),              # 127 channels, 2540 cells
     "valves": (lambda: valved_lattice(8), 24),         # band fallback storage
     "random": (lambda: random_network(2, n_channels=120, n_manifolds=10), 24),
+    "check_valves": (lambda: _with_check_valves(3), 24),
 }
+
+
+def _with_check_valves(seed):
+    """A random network with check valves between junctions and behind an inlet (their
+    faces are node-to-node terms of the Schur complement, like manifolds)."""
+    net = random_network(seed, n_channels=120, n_manifolds=6, prewet_fraction=0.5)
+    rng = np.random.default_rng(100 + seed)
+    js = [n for n in net.nodes if n.startswith("j")]
+    for k in range(4):
+        u, v = rng.choice(js, 2, replace=False)
+        net.add_check_valve(f"cv{k}", str(u), str(v), conductance=float(rng.uniform(0.5, 5)) * 1e-12,
+                            cracking_pressure=float(rng.uniform(0, 3e3)), band=2e3)
+    net.add_check_valve("cv_in", "in0", js[0], conductance=1e-12)
+    return net
 
 
 def _both(system, Jd, act, method=None):
@@ -65,7 +80,7 @@ def test_threaded_factor_and_solve_are_bitwise_serial(name):
     _same_bits(serial, threaded)
 
 
-@pytest.mark.parametrize("name", ["lattice", "tree", "valves"])
+@pytest.mark.parametrize("name", ["lattice", "tree", "valves", "check_valves"])
 def test_threaded_active_subsets_are_bitwise_serial(name):
     """Part of the cells and nodes out (lopsided: the active channels bunched in the
     last third, as a tree filling its deepest level), sparse and band node solves."""
@@ -122,6 +137,20 @@ def test_simulate_with_threads_gives_the_same_run():
     assert np.array_equal(a.node_pressure("a1"), b.node_pressure("a1"))
 
 
+def test_simulate_with_threads_and_check_valves_gives_the_same_run():
+    net = _with_check_valves(5)                        # 120 channels x 24 cells: 2880 cells
+    runs = [pn.simulate(net, 0.01, cells=24, save_at=[0.002, 0.01], threads=t)
+            for t in (False, True)]
+    a, b = runs
+    assert a.stats["steps"] == b.stats["steps"] and a.stats["steps"] > 5
+    assert a.stats["newton_iterations"] == b.stats["newton_iterations"]
+    for e in ("cv0", "cv_in"):
+        assert np.array_equal(a.flow(e), b.flow(e))
+    for c in net.channels[:5]:
+        assert np.array_equal(a.pressure(c), b.pressure(c))
+    assert np.array_equal(a.volume(), b.volume())
+
+
 @pytest.mark.parametrize("bad", [0, 1, 2, np.int64(1), "yes", "False", None, 1.0])
 def test_threads_option_is_validated(bad):
     with pytest.raises(ValueError, match="threads must be True or False"):
@@ -142,7 +171,8 @@ def test_threads_option_is_a_bool_off_by_default():
 
 def test_serial_runs_never_touch_the_threaded_kernels():
     """Cold start: a run with threads off compiles (or loads) no parallel kernel and
-    starts no threading layer (a fresh process; the compiled cache is shared)."""
+    starts no threading layer (a fresh process; the compiled cache is shared); a
+    threaded run afterwards in the same process does start it (the check can fail)."""
     code = (
         "import numba, peelnet as pn\n"
         "from peelnet import linalg\n"
@@ -157,10 +187,13 @@ def test_serial_runs_never_touch_the_threaded_kernels():
         "    raise SystemExit('threading layer started')\n"
         "except ValueError:\n"
         "    pass\n"
+        "pn.simulate(ladder_array(70), 2e-3, cells=32, save_at=[2e-3], threads=True)\n"
+        "print(numba.threading_layer())\n"      # the control: now it has started
     ) % str(Path(__file__).parent)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split()[-1] in ("omp", "tbb", "workqueue")
 
 
 def test_threads_start_with_passive_waiting():

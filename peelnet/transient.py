@@ -108,9 +108,10 @@ class Options:
         thread count is numba's (``NUMBA_NUM_THREADS``, default all CPUs, or
         ``numba.set_num_threads``). Same results to the bit. Systems below 2048 cells
         run the loops serially anyway; the rest of a Newton iteration stays serial, so a
-        whole run gains much less than the solve: on 2 cores, measured 1.0-1.05x at
-        ~10^3 channels and 1.06-1.13x at ~10^4 (the linear solve alone up to ~2x; see
-        the README, "Threads across channels"). The first run with threads compiles
+        whole run gains much less than the solve: measured on 2 cores at 10^3-10^4
+        channels, whole runs 1.05-1.13x faster with the second core free, 0.99-1.04x
+        with another process on it (the linear solve alone 1.1-2.1x; see the README,
+        "Threads across channels"). The first run with threads compiles
         (then caches) a second copy of the loop and starts numba's threading layer.
     """
 

@@ -21,7 +21,7 @@ from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
 from .errors import SolverError
 from .kernels import assemble, cell_areas, snapshot_rows
-from .linalg import full_active, make_plan_for, make_work as make_lin_work
+from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import JUMP_FRACTION, Function
 
@@ -100,6 +100,19 @@ class Options:
         residual per step). ``"flux"``: volumes booked from the fluxes of the converged
         iterate (one more residual per step, a tight Newton); also used for 20 steps
         after a storage-booked step fails, and for steps whose boundary flows are zero.
+    threads : bool
+        A plain switch, off by default: ``True`` runs the per-channel loops of the
+        linear solve (the channels' Thomas eliminations, their cell sweeps) on numba
+        threads (``prange``). Only ``True`` or ``False`` (or a numpy bool) is accepted:
+        anything else, a thread count included, is a ValueError naming ``threads``. The
+        thread count is numba's (``NUMBA_NUM_THREADS``, default all CPUs, or
+        ``numba.set_num_threads``). Same results to the bit. Systems below 2048 cells
+        run the loops serially anyway; the rest of a Newton iteration stays serial, so a
+        whole run gains much less than the solve: measured on 2 cores at 10^3-10^4
+        channels, whole runs 1.05-1.13x faster with the second core free, 0.99-1.04x
+        with another process on it (the linear solve alone 1.1-2.1x; see the README,
+        "Threads across channels"). The first run with threads compiles
+        (then caches) a second copy of the loop and starts numba's threading layer.
     """
 
     method: str = "bdf"
@@ -121,6 +134,7 @@ class Options:
     buffer_cells: int = 2
     jump_fraction: float = JUMP_FRACTION
     booking: str = "storage"
+    threads: bool = False
 
     def check(self):
         if self.method not in S.METHODS:
@@ -146,6 +160,7 @@ class Options:
         if self.fixed_step is not None and not (math.isfinite(self.fixed_step)
                                                 and self.fixed_step > 0):
             raise ValueError(f"fixed_step must be a positive time, got {self.fixed_step!r}")
+        check_threads(self.threads)
         return self
 
 
@@ -251,7 +266,7 @@ class Stepper:
         if "plan" not in sysm.memo:
             sysm.memo["plan"] = make_plan_for(sysm)
         self.plan = sysm.memo["plan"]
-        self.lin = make_lin_work(self.plan)
+        self.lin = make_lin_work(self.plan, threads=self.options.threads)
         if "stepper" not in sysm.memo:
             sysm.memo["stepper"] = _StepperTemplate(sysm)
         tpl = sysm.memo["stepper"]
@@ -477,9 +492,9 @@ class Stepper:
             if (y0[o:e] > pwet).any():
                 M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
         t_c = _time.perf_counter()
-        compiled = bool(S.advance.overloads)   # (``signatures`` hashes every type: 0.1 ms)
+        compiled = len(S.advance.overloads)    # (``signatures`` hashes every type: 0.1 ms)
         status = self.advance_to(t0)            # the consistent start (compiles once)
-        if not compiled:
+        if len(S.advance.overloads) != compiled:    # (once more for threads=True)
             self.compile_time = _time.perf_counter() - t_c
             self.solve_time = 0.0
         if status != S.DONE:

@@ -74,6 +74,9 @@ Kern = namedtuple("Kern", [
     # flow inlets, ``node_fed`` the free nodes a flow inlet reaches over manifolds and
     # check valves (itself included): they can push fluid into dry channels
     "node_bk_dir", "node_bk_node", "node_src", "node_fed",
+    # floating manifold clusters: each free node's cluster (-1: none), and every face of
+    # each free node (CSR-like; the fed clusters' common pressure is balanced exactly)
+    "node_clu", "node_all_off", "node_all",
 ])
 
 #: A cluster of nodes joined by manifolds counts as *floating* when its manifold
@@ -796,6 +799,17 @@ def _discretise(net, cells) -> System:
     node_fed = _fed_nodes(face_L, face_R, nn_mark, n_cells, n_p, src_row - n_cells)
     clusters, clu_faces = floating_clusters(face_L, face_R, lin_mark, face_cond_a, n_cells,
                                             n_p, node_C)
+    node_clu = np.full(len(free_nodes), -1, dtype=np.int64)
+    for c, members in enumerate(clusters):
+        node_clu[members] = c
+    all_lists = [[] for _ in free_nodes]
+    for f in range(n_faces):
+        for slot in {int(face_L[f]), int(face_R[f])}:
+            if n_cells <= slot < n_p:
+                all_lists[slot - n_cells].append(f)
+    node_all_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
+    node_all_off[1:] = np.cumsum([len(x) for x in all_lists])
+    node_all = np.array([f for x in all_lists for f in x], dtype=np.int64)
 
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
@@ -818,7 +832,7 @@ def _discretise(net, cells) -> System:
         ch_ujn=ch_ujn, ch_vjn=ch_vjn, lin_faces=lin_faces, node_lin=node_lin,
         cell_Vdry=cell_Vdry, face_clu=clu_faces.astype(np.int64),
         node_bk_dir=node_bk_dir, node_bk_node=node_bk_node, node_src=node_src,
-        node_fed=node_fed,
+        node_fed=node_fed, node_clu=node_clu, node_all_off=node_all_off, node_all=node_all,
     )
     schedules = {n: g.nodes[n]["schedule"] for n in dirichlet + flows}
     return System(network=net, n=n, n_p=n_p, n_cells=n_cells, kern=kern, indptr=indptr,

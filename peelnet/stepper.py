@@ -638,25 +638,150 @@ def _node_inflow(K, Wk, y, j, p, n_p):
     i = K.n_cells + j
     tot = 0.0
     for k in range(K.node_clip_off[j], K.node_clip_off[j + 1]):
-        f = K.node_clip[k]
-        L = K.face_L[f]
-        R = K.face_R[f]
-        pL = p if L == i else (y[L] if L < n_p else Wk.P[L])
-        pR = p if R == i else (y[R] if R < n_p else Wk.P[R])
-        l = K.face_law[f]
-        if l < 0:
-            q = edge_flux(K.face_kind[f], K.face_cond[f], pL - pR, K.face_crack[f],
-                          K.face_band[f])[0]
-        else:
-            c = K.face_ctrl[f]
-            pc = 0.0
-            if c >= 0:
-                pc = y[c] if c < n_p else Wk.P[c]
-            a = law_at(K, l, pL, pc, K.face_beta[f])
-            b = law_at(K, l, pR, pc, K.face_beta[f])
-            q = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
-        tot += q if R == i else -q
+        tot += _face_inflow(K, Wk, y, K.node_clip[k], i, p, 0.0, -1, n_p)
     return tot
+
+
+@jit
+def _face_inflow(K, Wk, y, f, i, p, s, clu, n_p):
+    """Inflow (m^3/s) into unknown ``i`` through face ``f`` with ``i`` at pressure
+    ``p`` and the other side at ``y`` (plus ``s`` when it is a free node of cluster
+    ``clu``)."""
+    L = K.face_L[f]
+    R = K.face_R[f]
+    nc = K.n_cells
+    if L == i:
+        pL = p
+        pR = y[R] if R < n_p else Wk.P[R]
+        if clu >= 0 and nc <= R < n_p and K.node_clu[R - nc] == clu:
+            pR += s
+    else:
+        pR = p
+        pL = y[L] if L < n_p else Wk.P[L]
+        if clu >= 0 and nc <= L < n_p and K.node_clu[L - nc] == clu:
+            pL += s
+    l = K.face_law[f]
+    if l < 0:
+        q = edge_flux(K.face_kind[f], K.face_cond[f], pL - pR, K.face_crack[f],
+                      K.face_band[f])[0]
+    else:
+        c = K.face_ctrl[f]
+        pc = 0.0
+        if c >= 0:
+            pc = y[c] if c < n_p else Wk.P[c]
+        a = law_at(K, l, pL, pc, K.face_beta[f])
+        b = law_at(K, l, pR, pc, K.face_beta[f])
+        q = K.law_k[l] / K.law_alpha[l] * (a[4] - b[4]) / K.face_d[f]
+    return q if R == i else -q
+
+
+@jit
+def _cluster_inflow(K, A, LP, Wk, y, c, s, n_p):
+    """Net inflow (m^3/s) into floating cluster ``c`` with every member's pressure
+    shifted by ``s``: its flow inlets plus its active faces to the rest (the manifolds
+    inside cancel)."""
+    nc = K.n_cells
+    tot = 0.0
+    for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+        j = LP.cl_mem[k]
+        i = nc + j
+        for m in range(K.src_row.size):
+            if K.src_row[m] == i:
+                tot += Wk.q[m]
+        for kk in range(K.node_all_off[j], K.node_all_off[j + 1]):
+            f = K.node_all[kk]
+            if K.face_clu[f] == 1:
+                continue
+            o = K.face_L[f] if K.face_R[f] == i else K.face_R[f]
+            if o < nc:
+                ch = LP.cell_ch[o]
+                loc = o - K.ch_off[ch]
+                if not A.lo[ch] <= loc < A.hi[ch]:
+                    continue                  # (sealed: the cell is not active)
+            tot += _face_inflow(K, Wk, y, f, i, y[i] + s, s, c, n_p)
+    return tot
+
+
+@jit
+def _fed_cluster_roots(K, LP, A, Wk, y, n_p):
+    """The common pressure of each floating manifold cluster fed by a flow inlet,
+    balanced exactly given the rest (bracketed Illinois on the shift ``s`` of all its
+    members; the inflow falls as ``s`` rises). Its balance against dry channels is
+    flat -- a 3.9e-12 m^3/(Pa s) manifold against a dry end face of 2.6e-38 at a
+    1e-13 m contact gap -- and Newton left the cluster at zero pressure while the
+    pumped volume was booked into the cells. The shift goes to ``Wk.inc``."""
+    nc = K.n_cells
+    for c in range(LP.cl_root.size):
+        fed = False
+        on = False
+        ref = 0.0
+        for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+            j = LP.cl_mem[k]
+            fed = fed or K.node_src[j] != 0
+            on = on or A.node_on[j] != 0
+            ref = max(ref, abs(y[nc + j]))
+        if not (fed and on):
+            continue
+        f0 = _cluster_inflow(K, A, LP, Wk, y, c, 0.0, n_p)
+        if f0 == 0.0:
+            continue
+        # bracket: the inflow falls with s
+        step = max(ref, Wk.scale[nc + LP.cl_root[c]], 1.0)
+        lo = 0.0
+        flo = f0
+        hi = 0.0
+        fhi = f0
+        ok = False
+        for it in range(80):
+            if f0 > 0.0:
+                hi = step
+                fhi = _cluster_inflow(K, A, LP, Wk, y, c, hi, n_p)
+                if fhi <= 0.0:
+                    ok = True
+                    break
+                lo, flo = hi, fhi
+            else:
+                lo = -step
+                flo = _cluster_inflow(K, A, LP, Wk, y, c, lo, n_p)
+                if flo >= 0.0:
+                    ok = True
+                    break
+                hi, fhi = lo, flo
+            step *= 2.0
+        if not ok:
+            continue
+        side = 0
+        m = lo
+        for it in range(200):
+            if it % 3 == 2:
+                m = 0.5 * (lo + hi)
+            else:
+                m = (lo * fhi - hi * flo) / (fhi - flo)
+                if not (lo < m < hi):
+                    m = 0.5 * (lo + hi)
+            if not (lo < m < hi):
+                break
+            fm = _cluster_inflow(K, A, LP, Wk, y, c, m, n_p)
+            if fm == 0.0:
+                lo = hi = m
+                break
+            if fm > 0.0:
+                lo, flo = m, fm
+                if side == 1:
+                    fhi *= 0.5
+                side = 1
+            else:
+                hi, fhi = m, fm
+                if side == -1:
+                    flo *= 0.5
+                side = -1
+            if hi - lo <= 4e-16 * max(abs(lo), abs(hi), ref):
+                break
+        s = lo if abs(flo) < abs(fhi) else hi
+        for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+            i = nc + LP.cl_mem[k]
+            y[i] += s
+            Wk.inc[i] += s
 
 
 @jit
@@ -1068,6 +1193,8 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
                 yi = 0.0
             y[i] = yi
         _clip_nodes(K, A, Wk, y, n_p)
+        if LP.cl_root.size:
+            _fed_cluster_roots(K, LP, A, Wk, y, n_p)
         nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure
         st[ST.LAST_DX] = nd
         if io[IO.DEBUG] == 1:

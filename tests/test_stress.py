@@ -155,24 +155,33 @@ def test_pump_through_a_node_edge_into_a_dry_sealed_channel(edge):
     assert np.all(res.node_pressure("j")[1:] > 0)
 
 
-@pytest.mark.xfail(strict=True, reason="bug 'pump cluster behind a sealing contact gap': "
-                   "a pump and a junction joined by a manifold (3.9e-12 m^3/(Pa s)) reach the "
-                   "channel only through its dry end face (2.6e-38 at a 1e-13 m contact "
-                   "gap), a ratio beyond double precision: the cluster's common pressure "
-                   "is held at 0, the pumped volume is booked into the cells and the node "
-                   "pressures stay 0 (268 steps, 170 rejected). Needs the exact scalar "
-                   "balance of a fed cluster, as stepper._node_root does for valve nodes")
-def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
-    net = pn.Network(contact_gap=1e-13)
+def _pump_manifold_channel(**net_kw):
+    net = pn.Network(**net_kw)
     net.add_inlet("in", flow=1e-9)
     net.add_junction("j")
     net.add_junction("end")
     net.add_manifold("e", "in", "j", length=10e-3, radius=0.1e-3)
     net.add_channel("c", "j", "end", length=20e-3, radius=2.5e-4, compliance=2.11e-12)
-    res = pn.simulate(net, 0.2, cells=16, save_at=np.linspace(0, 0.2, 5))
+    return net
+
+
+def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
+    """Bug 'pump cluster behind a sealing contact gap': a pump and a junction joined by
+    a manifold (3.9e-12 m^3/(Pa s)) reach the channel only through its dry end face
+    (2.6e-38 at a 1e-13 m contact gap), a ratio beyond double precision. Newton left
+    the cluster's common pressure at 0 while the pumped volume was booked into the cells
+    (268 steps, 170 rejected); the fed cluster is now balanced exactly
+    (stepper._fed_cluster_roots), and the run agrees with the one at the default
+    contact gap (measured: pump pressure within 2e-4 -- the gap changes the dry law)."""
+    t = np.linspace(0, 0.2, 5)
+    res = pn.simulate(_pump_manifold_channel(contact_gap=1e-13), 0.2, cells=16, save_at=t)
     assert res.mass_balance_error() < 1e-12
     # the junction drives the fluid in, so it stands above the cells next to it
     assert np.all(res.node_pressure("j")[1:] > res.pressure("c")[1:, 0])
+    ref = pn.simulate(_pump_manifold_channel(), 0.2, cells=16, save_at=t)
+    np.testing.assert_allclose(res.node_pressure("in")[1:], ref.node_pressure("in")[1:],
+                               rtol=1e-3)
+    assert res.stats["steps"] < 2 * ref.stats["steps"]
 
 
 def test_pump_into_a_sealed_channel_runs_and_has_no_steady_state():

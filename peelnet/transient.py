@@ -532,9 +532,27 @@ class Stepper:
         return self.hist.Bh[0]
 
     def _call(self, t_stop):
-        return S.advance(self.system.kern, self.plan, self.lin, self.sched, self.work,
-                         self.hist, self.mon, self.act, self.out, self.fo, self.io, self.st,
-                         self.ist, self.cnt, float(t_stop))
+        args = (self.system.kern, self.plan, self.lin, self.sched, self.work, self.hist,
+                self.mon, self.act, self.out, self.fo, self.io, self.st, self.ist, self.cnt,
+                float(t_stop))
+        memo = self.system.memo
+        key = ("advance", bool(self.options.threads))
+        ep = memo.get(key)
+        if ep is not None:
+            try:
+                return ep(*args)
+            except TypeError:               # (an argument of another type: dispatch)
+                memo.pop(key, None)
+        status = S.advance(*args)
+        # later calls on this system go straight to the compiled overload just used:
+        # numba's dispatch types every argument on each call (a 60-field Kern among
+        # them), 46 us against 19 us for the entry point (two calls per simulate).
+        # The argument types are fixed by the system (and the threads choice, which
+        # picks the linear-algebra work type), so the overload is looked up once.
+        cres = S.advance.overloads.get(tuple(S.advance.typeof_pyval(a) for a in args))
+        if cres is not None:
+            memo[key] = cres.entry_point
+        return status
 
     def advance_to(self, t_stop: float, on_budget=None, on_outputs=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).

@@ -356,3 +356,30 @@ def test_storage_booking_only_where_a_pressure_boundary_takes_the_defect():
 def test_booking_option_is_checked():
     with pytest.raises(ValueError, match="booking must be 'storage' or 'flux', got 'volume'"):
         pn.simulate(_dry_channel(), 0.01, booking="volume")
+
+
+def test_repeated_runs_call_the_compiled_overload_directly():
+    """After the first run of a system, its stepper calls the compiled overload of
+    ``advance`` without numba's per-call type dispatch: same numbers either way, and an
+    argument of another type falls back to the dispatcher instead of misreading it."""
+    import peelnet.stepper as S
+    from peelnet.discretise import discretise
+
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=20e-3, radius=0.25e-3, compliance=2.11e-12)
+    first = pn.simulate(net, 0.05, cells=16)
+    memo = discretise(net, 16).memo
+    ep = memo[("advance", False)]
+    assert ep is not S.advance
+    again = pn.simulate(net, 0.05, cells=16)
+    memo[("advance", False)] = S.advance                 # the dispatcher itself
+    ref = pn.simulate(net, 0.05, cells=16)
+    for r in (first, again):
+        np.testing.assert_array_equal(r.pressure("c"), ref.pressure("c"))
+        assert r.stats["steps"] == ref.stats["steps"]
+    memo[("advance", False)] = lambda *a: (_ for _ in ()).throw(TypeError("other types"))
+    fallback = pn.simulate(net, 0.05, cells=16)
+    np.testing.assert_array_equal(fallback.pressure("c"), ref.pressure("c"))
+    assert memo[("advance", False)] is not S.advance

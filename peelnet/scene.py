@@ -68,7 +68,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "method": ("str", False, "bdf"), "initial": ("str", False, "dry"),
             "save": ("save", False, None), "dt_max": ("time", False, None),
             "first_step": ("time", False, None), "jacobian": ("str", False, "fresh"),
-            "event_saves": ("bool", False, None)},
+            "event_saves": ("bool", False, None), "threads": ("bool", False, None)},
     "output": {"fields": ("fields", False, True), "plots": ("plots", False, True),
                "csv": ("bool", False, False), "gif": ("bool", False, True)},
 }

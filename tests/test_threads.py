@@ -219,3 +219,41 @@ def test_threads_start_with_passive_waiting():
     assert policy == "None"                        # removed again
     if layer == "omp":
         assert re.search(r"GOMP_SPINCOUNT = '0'", r.stderr), r.stderr    # unset: 300000
+
+
+def test_scene_run_table_takes_threads(tmp_path):
+    """``[run] threads = true`` in a scene reaches the stepper (a bool only); same run
+    to the bit as serial."""
+    from peelnet.errors import SceneError
+    from peelnet.transient import _options
+
+    text = """
+[[inlet]]
+name = "in"
+pressure = "30 kPa"
+[[junction]]
+name = "end"
+[[channel]]
+name = "c"
+from = "in"
+to = "end"
+length = "20 mm"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+[run]
+t_end = "0.05 s"
+cells = 16
+threads = true
+"""
+    f = tmp_path / "t.toml"
+    f.write_text(text)
+    sc = pn.load_scene(f)
+    kw = sc.simulate_kwargs()
+    assert kw["threads"] is True
+    assert _options(None, kw, {}).threads is True
+    a = pn.simulate(sc)
+    b = pn.simulate(sc.network, **{**kw, "threads": False})
+    np.testing.assert_array_equal(a.pressure("c"), b.pressure("c"))
+    f.write_text(text.replace("threads = true", "threads = 2"))
+    with pytest.raises(SceneError, match=r"run\.threads.*true or false"):
+        pn.load_scene(f)

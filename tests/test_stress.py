@@ -184,6 +184,23 @@ def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
     assert res.stats["steps"] < 2 * ref.stats["steps"]
 
 
+@pytest.mark.xfail(strict=True, reason="bug 'leaky pump node over a sealing contact "
+                   "gap': at a 1e-13 m contact gap the pump's consistent start is 2.5 MPa "
+                   "(all of it leaks through the 10 um manifold), and the junction between "
+                   "the pump's manifold and the dry channel creeps down from there by 0.7 "
+                   "per Newton iteration (the peeling flux ~ p^4 seen from above, plain "
+                   "update on a manifold node): the start fails after 12 iterations and "
+                   "the first step diverges (singular matrix at t = 0). Fails the same "
+                   "before the fed-cluster and node_fed fixes (checked at 7b9c998)")
+def test_leaky_pump_through_a_manifold_behind_a_sealing_contact_gap():
+    net = _pump_manifold_channel(contact_gap=1e-13)
+    net.add_outlet("o")
+    net.add_manifold("leak", "in", "o", length=10e-3, radius=1e-5)
+    res = pn.simulate(net, 0.2, cells=16, save_at=np.linspace(0, 0.2, 5))
+    assert res.mass_balance_error() < 1e-12
+    assert np.all(res.node_pressure("j")[1:] > res.pressure("c")[1:, 0])
+
+
 def test_pump_into_a_sealed_channel_runs_and_has_no_steady_state():
     """A syringe pump into a sealed dry channel: the transient is well-posed (the volume
     pumped in is stored), the steady state is not -- refused naming the nodes."""

@@ -400,3 +400,91 @@ def fit_steady_flows(scene, params: dict, measurements, *, positive=True) -> Ste
                      errors={kk: float(e) for kk, e in zip(keys, err)}, cov=cov,
                      rms=float(np.sqrt(np.mean(sol.fun ** 2))), n=int(meas.size),
                      flows=model(sol.x))
+
+
+def fit_valve(valve_pressures, flows, *, line_pressure, length, radius, compliance,
+              span=(0.4, 0.6), outlet_pressure=0.0, viscosity=1e-3, prewet=0.0,
+              leak_gap=None, fit_width=False, coupling0=0.5, cells=64):
+    """Fit a valve's ``coupling`` (and, with ``fit_width``, its span width about a fixed
+    centre) to a measured flow-versus-valve-pressure curve at a fixed line pressure.
+
+    Least squares on ``log(flow)`` (flows span decades as the valve closes) with the
+    steady model of one channel ``inlet -> channel with the valve -> outlet``, started
+    from ``coupling0`` and from the data's own estimate (the valve shuts near
+    ``p_line / coupling``); the better fit is kept.
+
+    Returns
+    -------
+    dict
+        ``coupling``, ``width`` (span width, fraction of the length), their standard
+        errors from the Jacobian, ``residual_rms`` (of log flow) and ``model`` (a callable
+        giving the fitted flow at any valve pressure).
+    """
+    from scipy.optimize import least_squares
+
+    from .elements.valve import add_valve
+    from .network import Network
+    from .valve_steady import ValveColumn
+
+    from .elements.valve import DEFAULT_LEAK_GAP
+
+    leak_gap = DEFAULT_LEAK_GAP if leak_gap is None else leak_gap
+    pcs = np.asarray(valve_pressures, float)
+    qs = np.asarray(flows, float)
+    if pcs.shape != qs.shape or pcs.ndim != 1 or pcs.size < 2:
+        raise ValueError("fit_valve: valve_pressures and flows must be 1-D of equal length "
+                         ">= 2")
+    if np.any(qs <= 0):
+        raise ValueError("fit_valve: flows must be positive (flow from inlet to outlet)")
+    centre = 0.5 * (span[0] + span[1])
+    w0 = span[1] - span[0]
+
+    def model(params, pc_values):
+        c = params[0]
+        w = params[1] if fit_width else w0
+        net = Network(viscosity=viscosity)
+        net.add_inlet("in", pressure=line_pressure)
+        net.add_outlet("out", pressure=outlet_pressure)
+        net.add_inlet("ctl", pressure=0.0)
+        net.add_channel("c", "in", "out", length=length, radius=radius,
+                        compliance=compliance, prewet=prewet)
+        lo, hi = max(centre - w / 2, 0.0), min(centre + w / 2, 1.0)
+        add_valve(net, "v", "c", (lo, hi), "ctl", c, leak_gap)
+        col = ValveColumn(net, "c", cells)
+        return np.array([col._solve_q(line_pressure, outlet_pressure, pc) for pc in pc_values])
+
+    def resid(params):
+        return np.log(model(params, pcs)) - np.log(qs)
+
+    lb = [1e-6] + ([1e-3] if fit_width else [])
+    ub = [1e3] + ([1.0] if fit_width else [])
+    # starts: the given coupling, and the data's own estimate -- the valve shuts near
+    # p_c = p_line / coupling, so the pressure where the flow is down to 1% gives one
+    starts = [coupling0]
+    low = np.flatnonzero(qs <= 1e-2 * qs.max())
+    if low.size and pcs[low[0]] > 0:
+        starts.append(float(line_pressure - outlet_pressure) / pcs[low[0]])
+    else:
+        half = np.flatnonzero(qs <= 0.5 * qs.max())
+        if half.size and pcs[half[0]] > 0:
+            starts.append(0.5 * float(line_pressure - outlet_pressure) / pcs[half[0]])
+    sol = None
+    for c0 in starts:
+        x0 = [min(max(c0, lb[0] * 10), ub[0] / 10)] + ([w0] if fit_width else [])
+        trial = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", xtol=1e-12,
+                              ftol=1e-12)
+        if sol is None or trial.cost < sol.cost:
+            sol = trial
+    J = sol.jac
+    dof = max(pcs.size - len(x0), 1)
+    s2 = float(np.sum(sol.fun ** 2) / dof)
+    try:
+        cov = np.linalg.inv(J.T @ J) * s2
+        err = np.sqrt(np.diag(cov))
+    except np.linalg.LinAlgError:
+        err = np.full(len(x0), np.nan)
+    return {"coupling": float(sol.x[0]), "coupling_error": float(err[0]),
+            "width": float(sol.x[1]) if fit_width else w0,
+            "width_error": float(err[1]) if fit_width else 0.0,
+            "residual_rms": float(np.sqrt(np.mean(sol.fun ** 2))),
+            "model": lambda pc: model(sol.x, np.atleast_1d(pc))}

@@ -129,7 +129,8 @@ class System:
     edge_faces: dict            # edge name -> (first face, last face) indices
     sealed: dict                # sealed node -> (channel, "start"|"end")
     clusters: list = field(default_factory=list)   # floating manifold clusters (node idx)
-    extra: dict = field(default_factory=dict)
+    #: the valves' monitors (:func:`peelnet.valve_cells.apply_valves`), one dict each
+    valves: list = field(default_factory=list)
     #: derived data reused by runs of this system (the linear solver's plan, ...)
     memo: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -646,13 +647,14 @@ def _discretise(net, cells) -> System:
     face_bL = np.array([bidx(s) for s in fL], dtype=np.int64)
     face_bR = np.array([bidx(s) for s in fR], dtype=np.int64)
 
-    extra = {}
     # Valve couplings fill cell_beta / cell_ctrl / face_beta / face_ctrl in place.
+    valves = []
     if net.valves:
-        from .valves import apply_valves
+        from .valve_cells import apply_valves
 
-        apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, fL, fR, flaw,
-                     edge_faces, cell_law, cell_beta, cell_ctrl, face_beta, face_ctrl, extra)
+        valves = apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, fL, fR,
+                              flaw, edge_faces, cell_law, cell_beta, cell_ctrl, face_beta,
+                              face_ctrl)
     # A cached cell value may be reused for a face only when the face law is the cell law.
     fcL_a = np.array(fcL, dtype=np.int64)
     fcR_a = np.array(fcR, dtype=np.int64)
@@ -839,7 +841,7 @@ def _discretise(net, cells) -> System:
                   indices=indices, channels=chans, cell_offset=cell_offset, z=z_all, w=w_all,
                   laws=laws, node_slot=node_slot, free_nodes=free_nodes, dirichlet=dirichlet,
                   flows=flows, schedules=schedules, manifolds=mans, edge_faces=edge_faces,
-                  sealed=sealed, clusters=clusters, extra=extra)
+                  sealed=sealed, clusters=clusters, valves=valves)
 
 
 def has_callable_schedules(system: System) -> bool:

@@ -322,7 +322,7 @@ class Network:
             Gap left when fully closed (m); default
             :data:`peelnet.valves.DEFAULT_LEAK_GAP` (20 nm).
         """
-        from .valves import add_valve
+        from .elements.valve import add_valve
 
         add_valve(self, name, channel, span, control, coupling, leak_gap, footprint)
 

@@ -427,7 +427,7 @@ def _decorate(ax, res, layout, kinds, xy):
 
 def _draw_valves(ax, res, k, layout):
     """Valves as diamonds on their channels: filled when closed (closure >= 0.99)."""
-    from .valves import CLOSED_AT
+    from .elements.valve import CLOSED_AT
 
     for name, v in res.meta.get("valves", {}).items():
         d = res.meta["edges"][v["channel"]]

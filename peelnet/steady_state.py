@@ -153,7 +153,7 @@ class _Edges:
         kinds = [net.edge(e)["kind"] for e in self.names]
         self.columns = {}
         if net.valves:
-            from .valves import steady_columns
+            from .valve_steady import steady_columns
 
             self.columns = steady_columns(net, cells)
         self.ch = np.array([k for k, e in enumerate(self.names)

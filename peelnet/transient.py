@@ -165,7 +165,7 @@ class Options:
 
 
 def _valve_monitor(system):
-    vals = system.extra.get("valves", [])
+    vals = system.valves
     K = system.kern
     arr = lambda key, dt=float: np.array([v[key] for v in vals], dtype=dt)  # noqa: E731
     laws = [v["law"] for v in vals]
@@ -632,7 +632,7 @@ class Stepper:
 
     def events(self) -> EventTable:
         sysm = self.system
-        valves = sysm.extra.get("valves", [])
+        valves = sysm.valves
         rows = []
         for t, kind, c in self.events_raw:
             if kind in (S.EV_VALVE_CLOSED, S.EV_VALVE_OPENED):
@@ -705,7 +705,7 @@ def result_meta(system: System, stored: list, p_wet: float) -> dict:
              for k, e in enumerate(net.edges)}
     valves = {v["name"]: {k: v[k] for k in ("channel", "local_cell", "chi", "coupling",
                                              "control", "A0", "a", "A_leak", "A_contact")}
-              for v in system.extra.get("valves", [])}
+              for v in system.valves}
     for k, name in enumerate(valves):
         valves[name]["index"] = k
     return dict(channels=channels, nodes=nodes, edges=edges, boundaries=system.boundaries,
@@ -734,7 +734,7 @@ class _Snapshot:
              for c, ch in enumerate(system.channels) if ch in stored] or [np.zeros(0, int)])
         self.fq = np.zeros(system.n_faces)
         self.A = np.zeros(system.n_cells)
-        vals = system.extra.get("valves", [])
+        vals = system.valves
         self.v_cell = np.array([v["cell"] for v in vals], dtype=np.int64)
         self.v_ctrl = np.array([v["ctrl"] for v in vals], dtype=np.int64)
 

@@ -141,7 +141,7 @@ def test_static_closing_pressure_matches_closed_form():
     p_c = (p + (A0 - A_contact)/a)/(coupling chi) -- crossing within 0.1% of it."""
     net = ring(0.0, outlet=False)
     s = discretise(net, 64)
-    v = s.extra["valves"][0]
+    v = s.valves[0]
     pc = closing_pressure(net, "v", 30e3, chi_max=v["chi"])
     # closure of the centre cell exactly at contact, for the static line pressure
     a_open = v["A0"] + v["a"] * 30e3

@@ -929,64 +929,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     snap = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
-    def record_rows(T, Y, V, B, series, from_left=True):
-        # a state saved at a jump is the one just before it: boundary values from the
-        # left (the start is the consistent state after its jump: from the right)
-        new = T > (rec.t[-1] if rec.t else -math.inf)     # a batch delivered again
-        if not np.any(new):
-            return
-        T, Y, V, B = T[new], Y[new], V[new], B[new]
-        P = np.concatenate([Y[:, :system.n_p], system.bc_pressures_at(T, from_left)], axis=1)
-        p, a, nodep, q, valves = snap.rows(P)
-        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves,
-                   {k: v[new] for k, v in series.items()})
-
-    def record(t, y, V, B, from_left=True):
-        # a state that is not an interpolated output (the start, the reached state):
-        # its boundary flows come from the edge flows (NaN here)
-        series = beams.snapshot() if beams is not None else {}
-        series["boundary/flow"] = np.full(B.size, np.nan)
-        record_rows(np.array([t]), np.asarray(y)[None], np.asarray(V)[None],
-                    np.asarray(B)[None], {k: np.asarray(v)[None] for k, v in series.items()},
-                    from_left=from_left)
-
-    from .saving import is_member
-
-    saver = None
-    if fine.size:
-        from .saving import EVENT_WINDOW, MAX_EXTRA, EventSaver
-
-        saver = EventSaver(stp, record_rows, save, fine,
-                           EVENT_WINDOW * t_end / max(save.size - 1, 1), MAX_EXTRA * save.size)
-    save_arr = np.unique(np.asarray(save, float))
-
-    def on_outputs(T, Y, V, B, Q):
-        wanted = saver.wants(T) if saver is not None else is_member(save_arr, T)
-        series = {"boundary/flow": Q}
-        if beams is not None:
-            # the beams are advanced through every output (saves and beam samples); the
-            # deflections are kept at the wanted ones
-            snaps = []
-            for r in range(T.size):
-                if T[r] > beams.t:
-                    beams.advance(float(T[r]), stp.pressures_ext(Y[r], float(T[r])))
-                if wanted[r]:
-                    snaps.append(beams.snapshot())
-            if snaps:
-                series.update({k: np.array([d[k] for d in snaps]) for k in snaps[0]})
-            series = {k: (v if k.startswith("beam/") else v[wanted]) for k, v in series.items()}
-        else:
-            series = {k: v[wanted] for k, v in series.items()}
-        if not np.any(wanted):
-            return
-        if saver is not None:
-            saver.on_outputs(T[wanted], Y[wanted], V[wanted], B[wanted], series)
-        else:
-            record_rows(T[wanted], Y[wanted], V[wanted], B[wanted], series)
-
-    def saves_done():
-        if saver is not None:
-            saver.finish()
+    recording = _Recording(system, stp, rec, snap, beams, save, fine, t_end)
+    record, on_outputs, saves_done = recording.record, recording.on_outputs, recording.done
 
     if beams is not None:
         beams.start(0.0, stp.pressures_ext(stp.y, 0.0))
@@ -1142,6 +1086,79 @@ class _Watch:
     def close(self):
         if self.bar is not None:
             self.bar.close()
+
+
+class _Recording:
+    """Where a run's states go: the start and the reached state (:meth:`record`), the
+    interpolated outputs delivered by the stepper (:meth:`on_outputs`: the wanted ones
+    kept, beams advanced through all of them), event saves (:mod:`peelnet.saving`)."""
+
+    def __init__(self, system, stp, rec, snap, beams, save, fine, t_end):
+        from .saving import is_member
+
+        self.system, self.rec, self.snap, self.beams = system, rec, snap, beams
+        self.stp = stp
+        self._is_member = is_member
+        self.saver = None
+        if fine.size:
+            from .saving import EVENT_WINDOW, MAX_EXTRA, EventSaver
+
+            self.saver = EventSaver(stp, self.record_rows, save, fine,
+                                    EVENT_WINDOW * t_end / max(save.size - 1, 1),
+                                    MAX_EXTRA * save.size)
+        self.save_arr = np.unique(np.asarray(save, float))
+
+    def record_rows(self, T, Y, V, B, series, from_left=True):
+        # a state saved at a jump is the one just before it: boundary values from the
+        # left (the start is the consistent state after its jump: from the right)
+        rec, system = self.rec, self.system
+        new = T > (rec.t[-1] if rec.t else -math.inf)     # a batch delivered again
+        if not np.any(new):
+            return
+        T, Y, V, B = T[new], Y[new], V[new], B[new]
+        P = np.concatenate([Y[:, :system.n_p], system.bc_pressures_at(T, from_left)], axis=1)
+        p, a, nodep, q, valves = self.snap.rows(P)
+        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves,
+                   {k: v[new] for k, v in series.items()})
+
+    def record(self, t, y, V, B, from_left=True):
+        # a state that is not an interpolated output (the start, the reached state):
+        # its boundary flows come from the edge flows (NaN here)
+        series = self.beams.snapshot() if self.beams is not None else {}
+        series["boundary/flow"] = np.full(B.size, np.nan)
+        self.record_rows(np.array([t]), np.asarray(y)[None], np.asarray(V)[None],
+                         np.asarray(B)[None],
+                         {k: np.asarray(v)[None] for k, v in series.items()},
+                         from_left=from_left)
+
+    def on_outputs(self, T, Y, V, B, Q):
+        saver, beams = self.saver, self.beams
+        wanted = saver.wants(T) if saver is not None else self._is_member(self.save_arr, T)
+        series = {"boundary/flow": Q}
+        if beams is not None:
+            # the beams are advanced through every output (saves and beam samples); the
+            # deflections are kept at the wanted ones
+            snaps = []
+            for r in range(T.size):
+                if T[r] > beams.t:
+                    beams.advance(float(T[r]), self.stp.pressures_ext(Y[r], float(T[r])))
+                if wanted[r]:
+                    snaps.append(beams.snapshot())
+            if snaps:
+                series.update({k: np.array([d[k] for d in snaps]) for k in snaps[0]})
+            series = {k: (v if k.startswith("beam/") else v[wanted]) for k, v in series.items()}
+        else:
+            series = {k: v[wanted] for k, v in series.items()}
+        if not np.any(wanted):
+            return
+        if saver is not None:
+            saver.on_outputs(T[wanted], Y[wanted], V[wanted], B[wanted], series)
+        else:
+            self.record_rows(T[wanted], Y[wanted], V[wanted], B[wanted], series)
+
+    def done(self):
+        if self.saver is not None:
+            self.saver.finish()
 
 
 def _record_reached(stp, rec, record):

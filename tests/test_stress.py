@@ -389,14 +389,17 @@ def _serpentine(segments):
 # open bug (issue 12), 'serpentine dry fill': a junction between a nearly dry segment
 # end (~400 Pa) and the next, dry, segment is balanced only to round-off within steps of
 # ~1e-13 s; its converged pressure lands anywhere in its neighbours' range and its error
-# estimate drives the step to zero (SolverError at t = 2.0 s and 5.9 s)
+# estimate drives the step to zero. Measured at 7b9c998 and at HEAD (benchmarks/stress.py):
+# SolverError at t = 0.135 s (3 segments, rtol 1e-3), 7.89 s (3, 1e-4), 0.0195 s (5, 1e-3),
+# 9.28 s (5, 1e-4); the stress table of an earlier round had (3, 1e-4) and (5, 1e-3) ok
 SERPENTINE_DRY = pytest.mark.xfail(strict=True, raises=pn.SolverError,
                                    reason="open bug (issue 12): serpentine dry fill")
 
 
 @pytest.mark.parametrize("segments,rtol", [
     (4, 1e-4), (6, 1e-3), (6, 1e-5),
-    pytest.param(3, 1e-3, marks=SERPENTINE_DRY), pytest.param(5, 1e-4, marks=SERPENTINE_DRY)])
+    pytest.param(3, 1e-3, marks=SERPENTINE_DRY), pytest.param(5, 1e-4, marks=SERPENTINE_DRY),
+    pytest.param(3, 1e-4, marks=SERPENTINE_DRY), pytest.param(5, 1e-3, marks=SERPENTINE_DRY)])
 def test_serpentine_fills_from_dry(segments, rtol):
     """A sealed serpentine (the actuator's core) filled from dry for 10 s: fronts pass
     every junction between dry segments (6 of 9 segment/rtol pairs failed before the

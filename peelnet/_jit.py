@@ -18,8 +18,9 @@ import os
 from pathlib import Path
 
 import numba
+from numba.core import types as _types
 
-__all__ = ["jit", "cache_dir"]
+__all__ = ["jit", "cache_dir", "record", "Record"]
 
 
 def _compiled_sources(here: Path) -> list:
@@ -64,13 +65,32 @@ def _configure_cache() -> str | None:
 cache_dir = _configure_cache()
 
 
+def _unliteral_calls(disp):
+    """Make compiled callers of ``disp`` compile it for the plain types of their
+    arguments. By default a call from compiled code with a constant argument
+    (``_newton(..., True, True, ...)``, ``_scan(..., -1, ...)``) compiles -- and caches
+    -- one more specialisation per distinct literal value: 14 functions twice on the
+    single channel, ``_newton`` among them, with every callee linked in again. LLVM
+    still folds the constants where it inlines the callee."""
+    plain = disp.get_call_template
+
+    def get_call_template(args, kws):
+        return plain(tuple(_types.unliteral(a) for a in args),
+                     {k: _types.unliteral(v) for k, v in kws.items()})
+
+    disp.get_call_template = get_call_template
+    return disp
+
+
 def jit(func=None, **overrides):
-    """``numba.njit`` with peelnet's options; usable bare or with keyword overrides."""
+    """``numba.njit`` with peelnet's options; usable bare or with keyword overrides.
+    Calls from compiled code compile one specialisation for the plain argument types
+    (no per-literal copies, see :func:`_unliteral_calls`)."""
     options = dict(cache=True, nogil=True, error_model="numpy")
     options.update(overrides)
     if func is None:
-        return lambda f: numba.njit(**options)(f)
-    return numba.njit(**options)(func)
+        return lambda f: _unliteral_calls(numba.njit(**options)(f))
+    return _unliteral_calls(numba.njit(**options)(func))
 
 
 # ---------------------------------------------------------------------------------------
@@ -83,7 +103,6 @@ def jit(func=None, **overrides):
 # with the same fields (one reference per call: ~40 ns whatever the size). The compiled
 # helpers read fields by name, so the same source works on both.
 
-from numba.core import types as _types  # noqa: E402
 from numba.experimental import structref as _structref  # noqa: E402
 from numba.extending import overload as _overload  # noqa: E402
 
@@ -104,6 +123,8 @@ def as_struct(nt):
 
 @_overload(as_struct, inline="never")
 def _as_struct_impl(nt):
+    if isinstance(nt, RecordType):
+        return lambda nt: nt          # already a record (converted in Python)
     if not isinstance(nt, _types.BaseNamedTuple):
         return None
     rec = RecordType(list(zip(nt.fields, nt.types)))
@@ -112,3 +133,26 @@ def _as_struct_impl(nt):
     ns = {"structref": _structref, "rec": rec}
     exec(compile(src, "<peelnet as_struct>", "exec"), ns)  # noqa: S102 - generated, fixed
     return ns["impl"]
+
+
+class Record(_structref.StructRefProxy):
+    """A record seen from Python: opaque, made by :func:`record` and passed to compiled
+    functions in place of its namedtuple."""
+
+
+_structref.define_boxing(RecordType, Record)
+
+
+@jit
+def _record_of(nt):
+    return as_struct(nt)
+
+
+def record(nt) -> Record:
+    """The record of namedtuple ``nt`` (its arrays, not copies), for passing to compiled
+    functions from Python. A namedtuple argument is unboxed array by array on every
+    call, and every compiled function taking one carries that unboxing code and is
+    compiled apart from the version taking the record (``kernels.assemble`` was
+    compiled twice); a record is one reference, and its converter is compiled once per
+    namedtuple type (one converter for a tuple of tables measured slower to compile)."""
+    return _record_of(nt)

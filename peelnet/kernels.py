@@ -18,14 +18,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, record
 from .faces import edge_flux, edge_flux_ref
 from .gap import law_eval, law_eval_leak, law_eval_ref
 
-__all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value"]
+__all__ = ["assemble", "assemble_ref", "boundary_flux", "schedule_value", "kern_record"]
 
 
-@jit(inline="always")
+def kern_record(system):
+    """The kernel table of ``system`` as a record (:func:`peelnet._jit.record`), made
+    once per system: what Python passes to the kernels, so that each is compiled for
+    the record only -- the one type the compiled time loop uses too."""
+    rec = system.memo.get("kern_record")
+    if rec is None:
+        rec = system.memo["kern_record"] = record(system.kern)
+    return rec
+
+
+@jit
 def law_at(K, l, p, pc, beta):
     """The law of index ``l`` (with its leak floor when it has one)."""
     if K.law_Ul[l] > 0.0:

@@ -1321,7 +1321,7 @@ def _bookable(K, LP, A, Wk, n_p, nodes):
     return True
 
 
-@jit
+@jit(inline="always")
 def _solve_step(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, n_p, cfe):
     """One step attempt's Newton solve from the predictor: with the kept iteration
     matrix when it is still good (same active set, ``h_b`` within ``DGMAX``, fewer than
@@ -1714,7 +1714,7 @@ def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
     return False
 
 
-@jit
+@jit(inline="always")
 def _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p):
     """Consistent state right after a jump of the boundary values at ``ST.T`` (and at
     the start): cell volumes kept, cell pressures from the area law under the new

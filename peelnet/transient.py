@@ -19,8 +19,9 @@ import numpy as np
 
 from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
+from ._jit import record
 from .errors import SolverError
-from .kernels import assemble, cell_areas, snapshot_rows
+from .kernels import assemble, cell_areas, kern_record, snapshot_rows
 from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
 from .schedules import JUMP_FRACTION, Function
@@ -481,7 +482,7 @@ class Stepper:
         W = self.work
         W.P[:] = self.pressures_ext(y0, t0)
         W.q[:] = sysm.bc_flows(t0)
-        assemble(sysm.kern, W.P, W.q, False, W.F, W.dF, W.V, W.dV, W.bflux, W.cu, W.cG, W.cJ)
+        assemble(kern_record(sysm), W.P, W.q, False, W.F, W.dF, W.V, W.dV, W.bflux, W.cu, W.cG, W.cJ)
         H.Vh[:] = W.V
         H.Bh[:] = 0.0
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
@@ -531,10 +532,19 @@ class Stepper:
     def boundary_volumes(self) -> np.ndarray:
         return self.hist.Bh[0]
 
+    def _records(self):
+        """The tables as records (``_jit.record``; remade when a table is replaced):
+        the compiled loop then unboxes one reference per table, not every array."""
+        tabs = (self.plan, self.lin, self.sched, self.work, self.hist, self.mon, self.act,
+                self.out)
+        kept = getattr(self, "_recs", None)
+        if kept is None or any(a is not b for a, b in zip(kept[0], tabs)):
+            kept = self._recs = (tabs, tuple(record(t) for t in tabs))
+        return kept[1]
+
     def _call(self, t_stop):
-        return S.advance(self.system.kern, self.plan, self.lin, self.sched, self.work,
-                         self.hist, self.mon, self.act, self.out, self.fo, self.io, self.st,
-                         self.ist, self.cnt, float(t_stop))
+        return S.advance(kern_record(self.system), *self._records(), self.fo, self.io,
+                         self.st, self.ist, self.cnt, float(t_stop))
 
     def advance_to(self, t_stop: float, on_budget=None, on_outputs=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
@@ -733,7 +743,7 @@ class _Snapshot:
         n = P.shape[0]
         A = np.zeros((n, s.n_cells))
         fq = np.zeros((n, s.n_faces))
-        snapshot_rows(s.kern, P, A, fq)
+        snapshot_rows(kern_record(s), P, A, fq)
         q = np.zeros((n, self.first.size, 2))
         m0, m1 = self.first >= 0, self.last >= 0
         q[:, m0, 0] = fq[:, self.first[m0]]
@@ -1148,7 +1158,7 @@ def _volume_defect(stp: Stepper) -> float:
     last reached state (the Newton tolerance's trace)."""
     sysm = stp.system
     A = np.zeros(sysm.n_cells)
-    cell_areas(sysm.kern, stp.pressures_ext(stp.y, stp.t), A)
+    cell_areas(kern_record(sysm), stp.pressures_ext(stp.y, stp.t), A)
     V = A * sysm.w
     Vb = stp.volumes[:sysm.n_cells]          # (chambers hold V = C p exactly)
     scale = max(float(np.abs(Vb).sum()), 1e-300)

@@ -421,14 +421,14 @@ class ValveColumn:
 
     def profile(self, pu, pv, pc):
         """Cell centres (m from the start), steady cell pressures (Pa) and areas (m^2)."""
-        from .kernels import cell_areas
+        from .kernels import cell_areas, kern_record
 
         q = self._solve_q(pu, pv, pc)
         _march(self.K, pu, pv, pc, q, self._p)
         sysm = self.system
         P = np.concatenate([self._p, [pu, pv, pc]])   # prescribed slots: u, v, ctl
         A = np.zeros(self.n)
-        cell_areas(sysm.kern, P, A)
+        cell_areas(kern_record(sysm), P, A)
         return sysm.z.copy(), self._p.copy(), A
 
 

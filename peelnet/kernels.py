@@ -35,7 +35,7 @@ def kern_record(system):
     return rec
 
 
-@jit
+@jit(inline="always")
 def law_at(K, l, p, pc, beta):
     """The law of index ``l`` (with its leak floor when it has one)."""
     if K.law_Ul[l] > 0.0:

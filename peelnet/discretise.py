@@ -376,10 +376,9 @@ def floating_clusters(face_L, face_R, face_law, face_cond, n_cells, n_p, node_C=
     return clusters, faces
 
 
-def _peeling_neighbours(face_L, face_R, face_law, n_cells, n_p, node_face_off):
-    """For every free node without peeling faces, the nearest free node it reaches over
-    the faces with ``face_law < 0`` that has some (breadth first; -1: none, or it has
-    its own)."""
+def _node_graph(face_L, face_R, face_law, n_cells, n_p):
+    """Adjacency lists of the free nodes over the faces with ``face_law < 0`` that join
+    two of them (manifolds and check valves)."""
     n_nodes = n_p - n_cells
     nbr = [[] for _ in range(n_nodes)]
     for f in np.flatnonzero(face_law < 0):
@@ -387,6 +386,15 @@ def _peeling_neighbours(face_L, face_R, face_law, n_cells, n_p, node_face_off):
         if 0 <= a < n_nodes and 0 <= b < n_nodes:
             nbr[a].append(b)
             nbr[b].append(a)
+    return nbr
+
+
+def _peeling_neighbours(face_L, face_R, face_law, n_cells, n_p, node_face_off):
+    """For every free node without peeling faces, the nearest free node it reaches over
+    the faces with ``face_law < 0`` that has some (breadth first; -1: none, or it has
+    its own)."""
+    n_nodes = n_p - n_cells
+    nbr = _node_graph(face_L, face_R, face_law, n_cells, n_p)
     has = np.diff(node_face_off) > 0
     out = np.full(n_nodes, -1, dtype=np.int64)
     for j in range(n_nodes):
@@ -414,12 +422,7 @@ def _fed_nodes(face_L, face_R, face_law, n_cells, n_p, src):
     """1 for every free node reached from a flow inlet (``src``, node indices) over the
     faces with ``face_law < 0`` (the inlet itself included), else 0."""
     n_nodes = n_p - n_cells
-    nbr = [[] for _ in range(n_nodes)]
-    for f in np.flatnonzero(face_law < 0):
-        a, b = int(face_L[f]) - n_cells, int(face_R[f]) - n_cells
-        if 0 <= a < n_nodes and 0 <= b < n_nodes:
-            nbr[a].append(b)
-            nbr[b].append(a)
+    nbr = _node_graph(face_L, face_R, face_law, n_cells, n_p)
     out = np.zeros(n_nodes, dtype=np.int64)
     frontier = [int(j) for j in src]
     out[frontier] = 1

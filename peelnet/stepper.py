@@ -547,7 +547,7 @@ def _kirchhoff_update(K, LP, A, y, dx):
 
 
 @jit
-def _clip_nodes(K, A, Wk, y, n_p):
+def _clip_nodes(K, LP, A, Wk, y, n_p):
     """Discrete maximum principle at free junctions joined only by peeling channels and
     check valves (``K.node_clip``).
 
@@ -576,7 +576,7 @@ def _clip_nodes(K, A, Wk, y, n_p):
             # 1e10 error-norm units or crept (measured). The increment that counts is the
             # one taken.
             n_valve += 1
-            v = _node_root(K, Wk, y, j, lo, hi, n_p)
+            v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
             Wk.inc[i] = v - (y[i] - Wk.dx[i])
             y[i] = v
             continue
@@ -605,7 +605,7 @@ def _clip_nodes(K, A, Wk, y, n_p):
             lo, hi, valve = _clip_range(K, Wk, y, j, n_p)
             if not (valve and lo <= hi):
                 continue
-            v = _node_root(K, Wk, y, j, lo, hi, n_p)
+            v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
             moved = max(moved, abs(v - y[i]) / max(abs(v), 1.0))
             Wk.inc[i] += v - y[i]        # (still measured from the previous iterate)
             y[i] = v
@@ -750,34 +750,7 @@ def _fed_cluster_roots(K, LP, A, Wk, y, n_p):
             step *= 2.0
         if not ok:
             continue
-        side = 0
-        m = lo
-        for it in range(200):
-            if it % 3 == 2:
-                m = 0.5 * (lo + hi)
-            else:
-                m = (lo * fhi - hi * flo) / (fhi - flo)
-                if not (lo < m < hi):
-                    m = 0.5 * (lo + hi)
-            if not (lo < m < hi):
-                break
-            fm = _cluster_inflow(K, A, LP, Wk, y, c, m, n_p)
-            if fm == 0.0:
-                lo = hi = m
-                break
-            if fm > 0.0:
-                lo, flo = m, fm
-                if side == 1:
-                    fhi *= 0.5
-                side = 1
-            else:
-                hi, fhi = m, fm
-                if side == -1:
-                    flo *= 0.5
-                side = -1
-            if hi - lo <= 4e-16 * max(abs(lo), abs(hi), ref):
-                break
-        s = lo if abs(flo) < abs(fhi) else hi
+        s = _illinois(K, A, LP, Wk, y, c, -1, lo, flo, hi, fhi, ref, n_p)
         for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
             i = nc + LP.cl_mem[k]
             y[i] += s
@@ -785,7 +758,7 @@ def _fed_cluster_roots(K, LP, A, Wk, y, n_p):
 
 
 @jit
-def _node_root(K, Wk, y, j, lo, hi, n_p):
+def _node_root(K, A, LP, Wk, y, j, lo, hi, n_p):
     """The pressure in ``[lo, hi]`` that balances free node ``j`` (its inflow falls with
     its pressure): Illinois regula falsi, bisection where it stalls, to round-off."""
     flo = _node_inflow(K, Wk, y, j, lo, n_p)
@@ -794,6 +767,16 @@ def _node_root(K, Wk, y, j, lo, hi, n_p):
     fhi = _node_inflow(K, Wk, y, j, hi, n_p)
     if fhi >= 0.0:
         return hi
+    return _illinois(K, A, LP, Wk, y, -1, j, lo, flo, hi, fhi, 0.0, n_p)
+
+
+@jit
+def _illinois(K, A, LP, Wk, y, c, j, lo, flo, hi, fhi, ref, n_p):
+    """The root of a falling balance bracketed by ``lo`` (inflow ``flo > 0``) and ``hi``
+    (``fhi < 0``): Illinois regula falsi, bisection every third step, to round-off (of
+    ``max(|lo|, |hi|, ref)``). The balance is free node ``j``'s inflow at a pressure
+    (``c < 0``, :func:`_node_inflow`) or floating cluster ``c``'s at a common shift
+    (:func:`_cluster_inflow`)."""
     side = 0
     for it in range(200):
         if it % 3 == 2:
@@ -804,7 +787,10 @@ def _node_root(K, Wk, y, j, lo, hi, n_p):
                 m = 0.5 * (lo + hi)
         if not (lo < m < hi):
             break
-        fm = _node_inflow(K, Wk, y, j, m, n_p)
+        if c >= 0:
+            fm = _cluster_inflow(K, A, LP, Wk, y, c, m, n_p)
+        else:
+            fm = _node_inflow(K, Wk, y, j, m, n_p)
         if fm == 0.0:
             return m
         if fm > 0.0:
@@ -817,7 +803,7 @@ def _node_root(K, Wk, y, j, lo, hi, n_p):
             if side == -1:
                 flo *= 0.5
             side = -1
-        if hi - lo <= 4e-16 * max(abs(lo), abs(hi)):
+        if hi - lo <= 4e-16 * max(abs(lo), abs(hi), ref):
             break
     return lo if flo < -fhi else hi
 
@@ -1192,7 +1178,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             if abs(yi) < flush:
                 yi = 0.0
             y[i] = yi
-        _clip_nodes(K, A, Wk, y, n_p)
+        _clip_nodes(K, LP, A, Wk, y, n_p)
         if LP.cl_root.size:
             _fed_cluster_roots(K, LP, A, Wk, y, n_p)
         nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure

@@ -317,13 +317,17 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
     ``hc = hn`` this is the combination of :func:`assemble`'s outputs, tested); a face
     between an active and an inactive cell is sealed, and an inactive (dry,
     zero-pressure) cell keeps its dry volume. Manifolds inside floating clusters
-    (``K.face_clu``) add to ``R`` but not to ``Jd``: the linear solver adds them. With
+    (``K.face_clu``) add to ``R`` but not to ``Jd``: the linear solver adds them. When
+    ``R`` is longer than ``n_p``, ``R[n_p + c]`` gets floating cluster ``c``'s net
+    residual summed over the faces leaving it (and its flow inlets), free of its
+    manifolds' fluxes (the linear solver's cluster row and the booking use it). With
     ``want_jac`` the storage derivatives ``dV/dp`` and ``dV/dp_c`` of every active cell
     also go to ``dVJ``, ``dVcJ`` (the Newton update in storage space uses them).
     """
     n_p = K.n_p
     nc = K.n_cells
-    for i in range(n_p):
+    ncl = R.size - n_p          # slots for the floating clusters' net residuals, if any
+    for i in range(R.size):
         R[i] = 0.0
     bflux[:] = 0.0
     if want_jac:
@@ -427,6 +431,12 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
             R[L] += hL * flux
         if Rr < n_p:
             R[Rr] -= hR * flux
+        if ncl > 0 and K.face_clu[f] == 0:
+            # a face leaving a floating cluster: into the cluster's net residual
+            if nc <= L < n_p and K.node_clu[L - nc] >= 0:
+                R[n_p + K.node_clu[L - nc]] += hL * flux
+            if nc <= Rr < n_p and K.node_clu[Rr - nc] >= 0:
+                R[n_p + K.node_clu[Rr - nc]] -= hR * flux
         if K.face_bL[f] >= 0:
             bflux[K.face_bL[f]] += flux
         if K.face_bR[f] >= 0:
@@ -453,3 +463,5 @@ def assemble_step(K, A, P, q, want_jac, hc, hn, Vhist, R, Jd, V, bflux, cG, cJ, 
                 Jd[j] -= hR * dqc
     for k in range(K.src_row.size):
         R[K.src_row[k]] -= hn * q[k]
+        if ncl > 0 and K.src_row[k] >= nc and K.node_clu[K.src_row[k] - nc] >= 0:
+            R[n_p + K.node_clu[K.src_row[k] - nc]] -= hn * q[k]

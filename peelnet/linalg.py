@@ -126,6 +126,8 @@ Plan = namedtuple("Plan", [
     # eliminated last), and the manifolds inside them (node indices, conductance), their
     # places in the sparse factor ((i,i), (j,j), (i,j), (j,i); -1 where not added)
     "cl_off", "cl_mem", "cl_root", "cf_i", "cf_j", "cf_g", "cf_ri", "cf_rj", "cf_pos",
+    # the cluster of each node (-1: none)
+    "cl_of",
 ])
 
 #: m: Thomas multipliers; dd: reciprocal pivots; X = (T^-1 B)^T (one row per coupled
@@ -360,6 +362,9 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
         fb = int(fallback is True or (fallback == "auto" and (len(late) > 0 or
                                                               len(clusters) > 0)))
     roots = set(int(r) for r in cl_root)
+    cl_of = np.full(n_nodes, -1, np.int64)
+    for c, m in enumerate(clusters):
+        cl_of[np.asarray(m, np.int64)] = c
     assert all(int(i in roots) == ri for i, ri in zip(cf_i, cf_ri))
     return Plan(n_cells=n_cells, n_nodes=n_nodes, ch_off=np.asarray(cell_offset, np.int64),
                 cell_ch=cell_ch, pos_d=pos_d, pos_l=pos_l, pos_u=pos_u, ch_ncol=ch_ncol,
@@ -371,7 +376,7 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
                 st_pos=st_pos, bperm=bperm, kl=kl, ku=ku, fb=fb,
                 cl_off=cl_off, cl_mem=cl_mem, cl_root=cl_root, cf_i=cf_i, cf_j=cf_j,
                 cf_g=np.array([f[2] for f in cluster_faces], dtype=float),
-                cf_ri=cf_ri, cf_rj=cf_rj, cf_pos=cf_pos)
+                cf_ri=cf_ri, cf_rj=cf_rj, cf_pos=cf_pos, cl_of=cl_of)
 
 
 def _min_degree_order(T, late=()):
@@ -1062,14 +1067,34 @@ def solve_nodes(P, W, Jd, b, x, A):
     rn = W.rn
     for j in range(n):
         rn[perm[j]] = b[nc + j] if A.node_on[j] != 0 else 0.0
-    for e in range(P.C_row.size):
-        rn[perm[P.C_row[e]]] -= Jd[P.C_pos[e]] * x[P.C_cell[e]]
-    for c in range(P.cl_root.size):                  # root row: the cluster's row sum
+    ncl = P.cl_root.size
+    exact = ncl > 0 and b.size >= nc + n + ncl
+    if exact:
+        # root row: the cluster's row sum, its right-hand side the cluster's net
+        # residual as the kernel summed it over the faces leaving the cluster
+        # (``b[n_p + c]``, see kernels.assemble_step). Summing the members' entries
+        # instead cancels their manifolds' fluxes only to rounding: ~1e-16 of
+        # h g dp, against a net inflow through dry peeling faces of ~1e-30 m^3 --
+        # the cluster's common pressure then jumped by kPa from one iterate to the next.
+        for c in range(ncl):
+            rn[perm[P.cl_root[c]]] = b[nc + n + c]
+        for e in range(P.C_row.size):
+            r = P.C_row[e]
+            v = Jd[P.C_pos[e]] * x[P.C_cell[e]]
+            c = P.cl_of[r]
+            if c >= 0 and r != P.cl_root[c]:
+                rn[perm[P.cl_root[c]]] -= v
+            rn[perm[r]] -= v
+    else:
+        for e in range(P.C_row.size):
+            rn[perm[P.C_row[e]]] -= Jd[P.C_pos[e]] * x[P.C_cell[e]]
+    for c in range(ncl):                             # root row: the cluster's row sum
         R = perm[P.cl_root[c]]
-        for k in range(P.cl_off[c], P.cl_off[c + 1]):
-            M = perm[P.cl_mem[k]]
-            if M != R:
-                rn[R] += rn[M]
+        if not exact:
+            for k in range(P.cl_off[c], P.cl_off[c + 1]):
+                M = perm[P.cl_mem[k]]
+                if M != R:
+                    rn[R] += rn[M]
         if W.cl_fix[c] == 1:
             rn[R] = 0.0
     if sparse:

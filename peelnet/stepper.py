@@ -83,7 +83,7 @@ def _layout(name, names):
 FO = _layout("FO", "RTOL ATOL DT_MAX DT_MIN SAFETY FAC_MAX FAC_MIN KAPPA FLUSH H_RESTART "
                    "P_WET FIXED DGMAX REINIT_TOL")
 #: integer options
-IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG FINAL_BOOK "
+IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG "
                    "STORE_BOOK")
 #: float loop state
 ST = _layout("ST", "T H H_KEEP ATOL_EFF PMAX FUN_T T_REQ LAST_ERR JAC_HB LAST_DX CRATE "
@@ -158,7 +158,8 @@ def make_work(system, n_fun_vals: int) -> Work:
     z = lambda k: np.zeros(k)  # noqa: E731
     return Work(P=z(n_p + n_dir), q=z(len(system.flows)), F=z(n_p), dF=z(nnz),
                 V=z(n_p), dV=z(nnz), bflux=z(system.n_bnd), cu=z(K.n_cells),
-                cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p), dx=z(n_p), y=z(n_p),
+                cG=z(K.n_cells), cJ=z(K.n_cells), Jd=z(nnz), R=z(n_p + len(system.clusters)),
+                dx=z(n_p), y=z(n_p),
                 ypred=z(n_p), err=z(n_p), Vhist=z(n_p), scale=z(n_p), ydot=z(n_p),
                 funvals=z(max(n_fun_vals, 0)), bvals=z(system.n_bnd), bnew=z(system.n_bnd),
                 dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p), bq=z(system.n_bnd))
@@ -548,16 +549,21 @@ def _kirchhoff_update(K, LP, A, y, dx):
 
 @jit
 def _clip_nodes(K, LP, A, Wk, y, n_p):
-    """Discrete maximum principle at free junctions joined only by peeling channels and
-    check valves (``K.node_clip``).
+    """Exact balance of the free junctions joined only by peeling channels and check
+    valves (``K.node_clip``), inside each Newton iterate.
 
     Such a node stores nothing and every face flux has the sign of its pressure
     difference, so its balanced pressure lies between the lowest and highest of its
-    neighbours (flow inlets excepted). Between nearly dry cells, or behind a closed
-    check valve, its balance is flat (conductances ~1e-30, or the valve's leak): a Newton
-    iterate can leave that range by tens of kPa with a residual of 1e-29 m^3 and look
-    converged, or diverge. Each iterate is projected back; the projection is the
-    identity at the solution.
+    neighbours (flow inlets excepted), and its inflow falls with its pressure: given
+    its neighbours, the balance is solved exactly in that range (bracketed,
+    :func:`_node_root`). Between nearly dry cells, or behind a closed check valve, the
+    balance is flat (conductances ~1e-30, or the valve's leak): a Newton iterate left
+    that range by tens of kPa with a residual of 1e-29 m^3 and looked converged, or
+    diverged, or crept (behind a valve: 1e10 error-norm units per step, measured);
+    projecting it back into the range kept it on a bound for many iterations (a
+    serpentine of dry channels filling through its junctions failed; a binary tree of
+    8191 dry channels filled in 87 steps where the exact balance takes 45). The
+    increment that counts for convergence is the one taken.
     """
     nc = K.n_cells
     n_valve = 0
@@ -569,26 +575,10 @@ def _clip_nodes(K, LP, A, Wk, y, n_p):
         lo, hi, valve = _clip_range(K, Wk, y, j, n_p)
         if not lo <= hi:
             continue
-        if valve:
-            # a node on a check valve: its balance, given its neighbours, is solved
-            # exactly (bracketed); behind a closed valve into dry channels it sees only
-            # the leak and the channels' ~1e-25 p^4 flux, where Newton steps jumped by
-            # 1e10 error-norm units or crept (measured). The increment that counts is the
-            # one taken.
-            n_valve += 1
-            v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
-            Wk.inc[i] = v - (y[i] - Wk.dx[i])
-            y[i] = v
-            continue
-        v = min(max(y[i], lo), hi)
-        if v != y[i]:
-            # the increment that counts for convergence is the larger of Newton's own
-            # and the one taken: a node held on a bound while Newton keeps pushing it
-            # out has not converged
-            act = v - (y[i] - Wk.dx[i])
-            if abs(act) > abs(Wk.inc[i]):
-                Wk.inc[i] = act
-            y[i] = v
+        n_valve += 1 if valve else 0
+        v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
+        Wk.inc[i] = v - (y[i] - Wk.dx[i])
+        y[i] = v
     if n_valve < 2:
         return
     # valve nodes next to each other (valves in series): their exact balances are
@@ -703,24 +693,25 @@ def _cluster_inflow(K, A, LP, Wk, y, c, s, n_p):
 
 
 @jit
-def _fed_cluster_roots(K, LP, A, Wk, y, n_p):
-    """The common pressure of each floating manifold cluster fed by a flow inlet,
-    balanced exactly given the rest (bracketed Illinois on the shift ``s`` of all its
-    members; the inflow falls as ``s`` rises). Its balance against dry channels is
-    flat -- a 3.9e-12 m^3/(Pa s) manifold against a dry end face of 2.6e-38 at a
-    1e-13 m contact gap -- and Newton left the cluster at zero pressure while the
-    pumped volume was booked into the cells. The shift goes to ``Wk.inc``."""
+def _cluster_roots(K, LP, A, Wk, y, n_p):
+    """The common pressure of each floating manifold cluster, balanced exactly given
+    the rest (bracketed Illinois on the shift ``s`` of all its members; the inflow falls
+    as ``s`` rises). Its balance against dry channels is flat: fed by a pump -- a
+    3.9e-12 m^3/(Pa s) manifold against a dry end face of 2.6e-38 at a 1e-13 m contact
+    gap -- Newton left the cluster at zero pressure while the pumped volume was booked
+    into the cells; the middle manifold of a two-stage ladder filling from dry took
+    common pressures of -2 kPa to -1e20 Pa between 30 kPa and 0 (1722 steps to 1 s,
+    and stalled once the steps were booked from the converged iterate; 259 steps with
+    this). The shift goes to ``Wk.inc``."""
     nc = K.n_cells
     for c in range(LP.cl_root.size):
-        fed = False
         on = False
         ref = 0.0
         for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
             j = LP.cl_mem[k]
-            fed = fed or K.node_src[j] != 0
             on = on or A.node_on[j] != 0
             ref = max(ref, abs(y[nc + j]))
-        if not (fed and on):
+        if not on:
             continue
         f0 = _cluster_inflow(K, A, LP, Wk, y, c, 0.0, n_p)
         if f0 == 0.0:
@@ -1162,7 +1153,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
         s = -1.0
         if not reinit and st[ST.JAC_HB] != hc:
             s = -2.0 / (1.0 + hc / st[ST.JAC_HB])
-        for i in range(n_p):
+        for i in range(Wk.R.size):             # (with the clusters' net residuals)
             Wk.R[i] *= s
         solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx, A)
         _kirchhoff_update(K, LP, A, y, Wk.dx)   # before the cells follow the nodes
@@ -1170,7 +1161,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
         for i in range(n_p):
             Wk.inc[i] = Wk.dx[i] if i >= K.n_cells else 0.0
         _storage_update(K, A, Wk, y, Wk.dx, n_p)
-        for i in range(n_p):
+        for i in range(Wk.R.size):
             Wk.R[i] /= s                        # R as evaluated (booking needs it)
         cnt[CNT.NEWTON] += 1
         for i in range(n_p):
@@ -1180,7 +1171,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             y[i] = yi
         _clip_nodes(K, LP, A, Wk, y, n_p)
         if LP.cl_root.size:
-            _fed_cluster_roots(K, LP, A, Wk, y, n_p)
+            _cluster_roots(K, LP, A, Wk, y, n_p)
         nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure
         st[ST.LAST_DX] = nd
         if io[IO.DEBUG] == 1:
@@ -1201,11 +1192,13 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             # itself (one more residual): booking from the iterate before the last
             # update put the last correction times h_b dF/dp into the volumes -- noise
             # (h / cell time) times the correction in a stiff cell, such as a valve cell
-            # beside open faces (the README valve slam took 20 000 steps per ms).
-            # They must be volumes the area law can hold (above the floor): an outflow
+            # beside open faces (the README valve slam took 20 000 steps per ms; near
+            # steady, a random network with floating clusters rejected 40% of its
+            # steps on the cells taking a node's imbalance and drifted off the steady
+            # flows by 3e-3: 58670 steps to 100 s, 1106 now). They must be volumes the area law can hold (above the floor): an outflow
             # overestimated by the Newton error could book a squeezed cell below it.
             ok_prev = reinit or ist[IST.STORE_NOW] != 0 or _bookable(K, LP, A, Wk, n_p, False)
-            if io[IO.FINAL_BOOK] == 0 or ist[IST.STORE_NOW] != 0:
+            if ist[IST.STORE_NOW] != 0:
                 if ok_prev:
                     st[ST.CRATE] = crate
                     return 0
@@ -1283,18 +1276,46 @@ def _imbalance_cell(K, LP, A, j):
 
 
 @jit
+def _booking_cell(K, LP, A, j):
+    """The cell that takes node ``j``'s imbalance: :func:`_imbalance_cell`, except that
+    every member of a floating manifold cluster books into the one cell of the first
+    member that has one. A member's own imbalance carries ``h_b`` times its manifolds'
+    flux error (conductances ~1e-9 m^3/(Pa s), so a converged 1e-3 Pa is 1e-15 m^3 per
+    ms -- more than a dry cell holds, and near steady more than a stiff cell's error
+    weight); the cluster's sum does not (its manifold fluxes cancel), and it is all
+    that has to be booked."""
+    c = K.node_clu[j]
+    if c < 0:
+        return _imbalance_cell(K, LP, A, j)
+    for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
+        cell = _imbalance_cell(K, LP, A, LP.cl_mem[k])
+        if cell >= 0:
+            return cell
+    return -1
+
+
+@jit
 def _bookable(K, LP, A, Wk, n_p, nodes):
     """Would the booked volumes of the last evaluated iterate -- ``V - R``, with
     ``nodes`` plus the imbalances of the nodes beside it (see :func:`_book`) -- lie
     above every active cell's floor (the leak area, or zero)?"""
     nc = K.n_cells
     for j in range(n_p - nc if nodes else 0):
-        if A.node_on[j] == 0 or Wk.R[nc + j] == 0.0 or K.node_C[j] > 0.0:
+        if A.node_on[j] == 0 or Wk.R[nc + j] == 0.0 or K.node_C[j] > 0.0 or \
+                K.node_clu[j] >= 0:
             continue
         c = _imbalance_cell(K, LP, A, j)
         if c >= 0:
             l = K.cell_law[c]
             if not Wk.V[c] - Wk.R[c] - Wk.R[nc + j] > K.law_Ul[l] * K.cell_w[c] * K.law_pir2[l]:
+                return False
+    for cl in range(LP.cl_root.size if nodes else 0):
+        # a floating cluster books its net imbalance into one cell
+        d = -Wk.R[n_p + cl]
+        c = _booking_cell(K, LP, A, LP.cl_mem[LP.cl_off[cl]])
+        if d != 0.0 and c >= 0:
+            l = K.cell_law[c]
+            if not Wk.V[c] - Wk.R[c] + d > K.law_Ul[l] * K.cell_w[c] * K.law_pir2[l]:
                 return False
     n_ch = K.ch_off.size - 1
     for ch in range(n_ch):
@@ -1346,6 +1367,12 @@ def _book(K, LP, A, Wk, st, n_p):
         o = K.ch_off[ch]
         for i in range(o + A.lo[ch], o + A.hi[ch]):
             Wk.V[i] = Wk.V[i] - Wk.R[i]
+    for cl in range(LP.cl_root.size):
+        # a floating cluster: its net imbalance (free of its manifolds' fluxes) into
+        # one cell
+        c = _booking_cell(K, LP, A, LP.cl_mem[LP.cl_off[cl]])
+        if c >= 0:
+            Wk.V[c] -= Wk.R[n_p + cl]
     for j in range(n_p - nc):
         if A.node_on[j] == 0:
             continue
@@ -1356,6 +1383,8 @@ def _book(K, LP, A, Wk, st, n_p):
         d = -Wk.R[nc + j]
         if d == 0.0:
             continue
+        if K.node_clu[j] >= 0 and _booking_cell(K, LP, A, j) >= 0:
+            continue                                 # (booked with its cluster above)
         best = _imbalance_cell(K, LP, A, j)
         done = best >= 0
         if done:
@@ -1968,7 +1997,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                     w = i
             print("error", en, "h", h, "k", k, "worst", w, "err/scale", Wk.err[w] / Wk.scale[w],
                   "y", Wk.y[w], "Y0", Y[0, w], "V", Wk.V[w] if w < nc else 0.0,
-                  "scale", Wk.scale[w])
+                  "scale", Wk.scale[w], "t", st[ST.T])
         if not np.isfinite(en):
             return FAIL_NONFINITE
         if fo[FO.FIXED] > 0.0:

@@ -318,12 +318,6 @@ class Stepper:
         io[IO.MSBP] = o.msbp
         io[IO.ATOL_AUTO] = 1 if o.atol is None else 0
         io[IO.DEBUG] = int(os.environ.get("PEELNET_DEBUG_NEWTON", "0") or 0)
-        # a step is booked from the fluxes of the converged iterate itself (one more
-        # residual per step): it removes the booking noise of stiff cells (the README
-        # valve slam: 1667 against 4492 steps to 0.06 s; a random network: 1130 against
-        # 19646). With floating manifold clusters it is off: there a two-stage ladder
-        # filling from dry then stalls where its middle manifold wets (open bug, issue 12)
-        io[IO.FINAL_BOOK] = 0 if len(self.system.clusters) else 1
         # storage booking (stepper._book_storage) where a prescribed pressure on an edge
         # can take the steps' Newton defect; not with floating manifold clusters (there
         # the two-stage ladder from dry failed with it, tests/test_robustness.py)

@@ -269,3 +269,49 @@ def test_cluster_solve_is_exact_where_plain_elimination_is_singular(active, meth
     Jf = system.csr(Jd)[:system.n_p, :system.n_p].toarray()
     add_cluster_faces(system, Jf, hb)
     assert np.linalg.cond(Jf) > 1e15        # measured 1e17
+
+
+def test_cluster_net_residual_is_free_of_its_manifolds():
+    """With room for them, ``assemble_step`` sums each floating cluster's net residual
+    over the faces leaving it: the members' own entries are unchanged, the sum equals
+    theirs when no manifold carries flow, and it does not depend on the manifolds inside
+    at all (bitwise), whereas summing the members' entries cancels those manifolds'
+    fluxes only to rounding -- against the net inflow through dry channels, that noise
+    moved the cluster's common pressure by kPa per Newton iterate (two-stage ladder)."""
+    from peelnet.kernels import assemble_step
+
+    system = discretise(ladder(stages=3, n=4), cells=4)
+    K = system.kern
+    nc, n_p, ncl = K.n_cells, system.n_p, len(system.clusters)
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    rng = np.random.default_rng(3)
+    y = np.zeros(n_p)
+    for ch in system.channels:                       # partly wet channels
+        sl = system.cells_of(ch)
+        y[sl] = np.linspace(2e4, 0.0, sl.stop - sl.start) * rng.uniform(0.2, 1.0)
+    for c, members in enumerate(system.clusters):    # members at one pressure each
+        y[nc + np.asarray(members)] = 1e4 * (c + 1)
+
+    def run(K, y, slots):
+        P = np.concatenate([y, system.bc_pressures(0.0)])
+        R = np.zeros(n_p + slots)
+        z = np.zeros(K.n_cells)
+        assemble_step(K, act, P, np.zeros(0), False, 1e-3, 1e-3, np.zeros(n_p), R,
+                      np.zeros(system.nnz), np.zeros(n_p), np.zeros(system.n_bnd),
+                      z.copy(), z.copy(), z.copy(), z.copy())
+        return R
+
+    R0, R1 = run(K, y, 0), run(K, y, ncl)
+    np.testing.assert_array_equal(R1[:n_p], R0)
+    for c, members in enumerate(system.clusters):
+        assert R1[n_p + c] == pytest.approx(R1[nc + np.asarray(members)].sum(), rel=1e-13)
+        assert R1[n_p + c] != 0.0
+    # members apart by up to 50 Pa: their manifolds carry ~1e-7 m^3/s
+    y2 = y.copy()
+    for members in system.clusters:
+        y2[nc + np.asarray(members)] += rng.uniform(-50, 50, len(members))
+    clu = K.face_clu == 1
+    stiff = K._replace(face_cond=np.where(clu, K.face_cond * 1e6, K.face_cond))
+    Ra, Rb = run(K, y2, ncl), run(stiff, y2, ncl)
+    np.testing.assert_array_equal(Ra[n_p:], Rb[n_p:])
+    assert np.abs(Ra[nc:n_p] - Rb[nc:n_p]).max() > 1e3 * np.abs(Ra[n_p:]).max()

@@ -171,7 +171,7 @@ def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
     (2.6e-38 at a 1e-13 m contact gap), a ratio beyond double precision. Newton left
     the cluster's common pressure at 0 while the pumped volume was booked into the cells
     (268 steps, 170 rejected); the fed cluster is now balanced exactly
-    (stepper._fed_cluster_roots), and the run agrees with the one at the default
+    (stepper._cluster_roots), and the run agrees with the one at the default
     contact gap (measured: pump pressure within 2e-4 -- the gap changes the dry law)."""
     t = np.linspace(0, 0.2, 5)
     res = pn.simulate(_pump_manifold_channel(contact_gap=1e-13), 0.2, cells=16, save_at=t)
@@ -386,24 +386,15 @@ def _serpentine(segments):
     return net
 
 
-# open bug (issue 12), 'serpentine dry fill': a junction between a nearly dry segment
-# end (~400 Pa) and the next, dry, segment is balanced only to round-off within steps of
-# ~1e-13 s; its converged pressure lands anywhere in its neighbours' range and its error
-# estimate drives the step to zero. Measured at 7b9c998 and at HEAD (benchmarks/stress.py):
-# SolverError at t = 0.135 s (3 segments, rtol 1e-3), 7.89 s (3, 1e-4), 0.0195 s (5, 1e-3),
-# 9.28 s (5, 1e-4); the stress table of an earlier round had (3, 1e-4) and (5, 1e-3) ok
-SERPENTINE_DRY = pytest.mark.xfail(strict=True, raises=pn.SolverError,
-                                   reason="open bug (issue 12): serpentine dry fill")
-
-
 @pytest.mark.parametrize("segments,rtol", [
-    (4, 1e-4), (6, 1e-3), (6, 1e-5),
-    pytest.param(3, 1e-3, marks=SERPENTINE_DRY), pytest.param(5, 1e-4, marks=SERPENTINE_DRY),
-    pytest.param(3, 1e-4, marks=SERPENTINE_DRY), pytest.param(5, 1e-3, marks=SERPENTINE_DRY)])
+    (4, 1e-4), (6, 1e-3), (6, 1e-5), (3, 1e-3), (5, 1e-4), (3, 1e-4), (5, 1e-3)])
 def test_serpentine_fills_from_dry(segments, rtol):
     """A sealed serpentine (the actuator's core) filled from dry for 10 s: fronts pass
-    every junction between dry segments (6 of 9 segment/rtol pairs failed before the
-    junction projection; the two marked still do)."""
+    every junction between dry segments. (3, 1e-3), (5, 1e-4), (3, 1e-4) and (5, 1e-3)
+    failed (SolverError at 0.135, 9.28, 7.89 and 0.0195 s: a junction between a nearly
+    dry segment end and the next, dry, segment was projected into its neighbours' range
+    and its converged pressure landed anywhere in it) until the junctions were balanced
+    exactly inside each Newton iterate (stepper._clip_nodes)."""
     net = _serpentine(segments)
     res = pn.simulate(net, 10.0, rtol=rtol, save_at=np.linspace(0, 10, 11))
     assert res.mass_balance_error() < 1e-9

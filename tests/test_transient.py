@@ -68,20 +68,31 @@ def test_long_run_converges_to_steady(seed):
             assert res.flow(e, where)[-1] == pytest.approx(sol.flow(e), abs=1e-3 * qs)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="open bug (issue 12), 'floating clusters near steady': with two "
-                          "floating manifold clusters and no pump, the run reaches the "
-                          "steady flows to 2e-4 at 10 s and then drifts off them (3.8e-3 at "
-                          "30 s, order 1-2, half the steps rejected on one channel's last "
-                          "cells); with the pump it holds 1.4e-5")
-def test_long_run_with_two_floating_clusters_stays_at_steady():
+def test_long_run_with_two_floating_clusters_reaches_steady():
+    """Two floating manifold clusters, no pump. One channel (c21, into the 0 Pa outlet)
+    fills slowly: at 30 s its front has not reached the outlet, and the flows are 3e-3
+    of the largest off the steady ones -- the same at rtol 1e-8 (to 2e-7: physics, not
+    drift; this test once asserted steady at 30 s and was marked as a bug). Then it
+    settles and stays: 3e-9 at 200 s, 7e-10 at 300 s in ~1600 steps (measured). It
+    drifted off by 3e-3 in ~2e5 steps, half of them rejected, while the steps were
+    booked from the iterate before the last update where a network had floating
+    clusters (the node imbalances then carried h_b dF/dp times the last correction)."""
     net = random_network(0, flow_inlet=False)
     sol = pn.steady(net)
-    res = pn.simulate(net, 30.0, cells=12, rtol=1e-6, save_at=[])
     qs = max(abs(q) for q in sol.flows.values())
-    for e in net.edges:
-        for where in ("start", "end"):
-            assert res.flow(e, where)[-1] == pytest.approx(sol.flow(e), abs=1e-3 * qs)
+    res = pn.simulate(net, 300.0, cells=12, rtol=1e-6, save_at=[30.0, 200.0, 300.0])
+    ref = pn.simulate(net, 30.0, cells=12, rtol=1e-8, save_at=[30.0])
+
+    def off(r, k, other=None):
+        return max(abs(r.flow(e, w)[k] - (sol.flow(e) if other is None else
+                                          other.flow(e, w)[k])) / qs
+                   for e in net.edges for w in ("start", "end"))
+
+    assert off(res, 1) > 1e-3                      # still filling at 30 s ...
+    assert off(res, 1, ref) < 1e-5                 # ... as the tighter run says
+    assert off(res, 2) < 1e-6 and off(res, 3) < 1e-6
+    assert res.stats["steps"] < 5000               # (measured 1598; ~2e5 drifting)
+    assert res.mass_balance_error() < 1e-9
 
 
 def test_initial_steady_stays_steady():

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .errors import NetworkError
 from .elements import EDGE_ELEMENTS
-from .faces import LINEAR, PEEL
+from .faces import CHECK, LINEAR, PEEL
 from .gap import GapLaw
 from .schedules import Function, Schedule
 
@@ -48,9 +48,11 @@ Kern = namedtuple("Kern", [
     "src_row",
     # Jacobian positions in the CSR data array
     "cell_pos", "face_pos",  # (n_cells, 2): diag, ctrl ; (n_faces, 6): LL LR RL RR Lc Rc
-    # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), and
+    # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), the
+    # summed conductance of each one's manifolds and check valves (m^3/(Pa s); the update
+    # of a node with both is transformed only where a peeling face conducts more), and
     # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
-    "node_law", "node_face_off", "node_face",
+    "node_law", "node_glin", "node_face_off", "node_face",
     # chambers: compliance (m^3/Pa; 0 for a junction) of each free node, and the CSR
     # position of its diagonal
     "node_C", "node_dpos",
@@ -720,9 +722,11 @@ def _discretise(net, cells) -> System:
         fe = np.array(face_entries, dtype=np.int64)
         face_pos[fe[:, 0], fe[:, 1]] = np.searchsorted(ukey, fe[:, 2] * n + fe[:, 3])
 
-    # A free node joined only by peeling channels takes its Newton update in the potential
-    # of its first channel (see stepper._newton); a node on a manifold, a plain update.
+    # A free node with peeling channels takes its Newton update in the potential of its
+    # most conductive channel (see stepper._kirchhoff_update); one also on manifolds only
+    # while that channel conducts more than they do together, one on a check valve not.
     node_law = np.full(len(free_nodes), -1, dtype=np.int64)
+    node_glin = np.zeros(len(free_nodes))
     has_linear = np.zeros(len(free_nodes), dtype=bool)
     for f in range(n_faces):
         for slot in (fL[f], fR[f]):
@@ -730,14 +734,15 @@ def _discretise(net, cells) -> System:
             if 0 <= j < len(free_nodes):
                 if flaw[f] < 0:
                     has_linear[j] = True           # (always in the active set)
+                    # (a check valve's node is balanced exactly instead)
+                    node_glin[j] += np.inf if fkind[f] == CHECK else fcond[f]
                 elif node_law[j] < 0:
                     node_law[j] = flaw[f]
-    # a node on a manifold or a check valve takes the plain update (and is always in the
-    # active set), and so does a chamber (its storage is linear in its pressure)
+    # a chamber takes the plain update (its storage is linear in its pressure)
     node_C = np.array([float(g.nodes[n].get("compliance", 0.0) or 0.0)
                        if g.nodes[n]["kind"] == "chamber" else 0.0 for n in free_nodes],
                       dtype=float)
-    node_law[has_linear | (node_C > 0)] = -1
+    node_law[node_C > 0] = -1
     node_dpos = np.searchsorted(ukey, np.arange(n_cells, n_p) * (n + 1)).astype(np.int64)
     nf_lists = [[] for _ in free_nodes]
     for f in range(n_faces):
@@ -829,7 +834,7 @@ def _discretise(net, cells) -> System:
         face_bL=face_bL, face_bR=face_bR, face_kind=face_kind,
         face_crack=np.array(fcrack, dtype=float), face_band=np.array(fband, dtype=float),
         src_row=src_row,
-        cell_pos=cell_pos, face_pos=face_pos, node_law=node_law,
+        cell_pos=cell_pos, face_pos=face_pos, node_law=node_law, node_glin=node_glin,
         node_face_off=node_face_off, node_face=node_face, node_clip_off=node_clip_off,
         node_clip=node_clip, node_C=node_C, node_dpos=node_dpos,
         ch_off=np.asarray(cell_offset, dtype=np.int64), ch_face0=ch_face0, ch_hasu=ch_hasu,

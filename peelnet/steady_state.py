@@ -455,6 +455,7 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     # computed from two rounded, nearly equal pressures or potentials is only good to the
     # few digits their difference keeps); the pressures move by the same dtheta.
     q = ev_["f"].copy()
+    q_rnd = ev_["rnd"]
     if nf:
         dpf = solve_step(ev_, None)
         dpn = np.zeros(nn)
@@ -479,7 +480,11 @@ def _steady(net, t: float = 0.0, *, tol: float = 1e-13, max_iter: int = 100,
     np.add.at(rn_q, eu, fin["rnd"])
     np.add.at(rn_q, ev, fin["rnd"])
     e_node = np.maximum(np.abs(rq[free]) - rn_q[free], 0.0) / np.maximum(mag_q[free], floor)
-    e_edge = np.maximum(np.abs(fin["f"] - q) - fin["rnd"], 0.0) / np.maximum(np.abs(q), floor)
+    # (q carries the rounding of the flows it was corrected from, fin["f"] its own: on a
+    # 123 x 123 lattice an edge carrying 2e-3 of the largest flow differed by 1.2 times
+    # one of them, 1.4e-12 of its flow, and the solve was refused)
+    e_edge = np.maximum(np.abs(fin["f"] - q) - fin["rnd"] - q_rnd, 0.0) / \
+        np.maximum(np.abs(q), floor)
     m = float(max(e_node.max(initial=0.0), e_edge.max(initial=0.0)))
     pressures = {n: float(p[idx[n]]) for n in nodes}
     flows = {e: float(q[k]) for k, e in enumerate(edges)}

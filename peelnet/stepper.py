@@ -519,18 +519,23 @@ def _kirchhoff_update(K, LP, A, y, dx):
     the node's most conductive channel at ``p`` (same first order, so quadratic
     convergence is kept): a node fed into dry channels, where ``K(p) ~ 0`` and the
     plain update overshoots by orders of magnitude, lands near the right potential at
-    once. This applies to free nodes joined only by channels, and to the common
+    once; from above, where the flux into a dry channel grows like ``p^4``, the plain
+    update closed only a quarter of the way per iteration (a leaky pump's junction at
+    2.5 MPa over a channel at a 1e-13 m contact gap failed to start). This applies to
+    free nodes with peeling channels -- to one also on manifolds while its channel
+    conducts more than they do together (``K.node_glin``; not on a check valve, whose
+    node is balanced exactly, see :func:`_clip_nodes`) -- and to the common
     pressure of each floating manifold cluster (its manifolds cancel in the cluster's
     balance, so channels set it): the member with the most conductive channel gives the
     shift, which every member takes. ``dx`` is overwritten with the actual increments.
     """
     nc = K.n_cells
     for j in range(K.node_law.size):
-        if K.node_law[j] < 0 or A.node_on[j] == 0:
+        if K.node_law[j] < 0 or A.node_on[j] == 0 or K.node_clu[j] >= 0:
             continue
         i = nc + j
-        d, _ = _kirchhoff_target(K, j, y[i], dx[i])
-        if np.isfinite(d):
+        d, g = _kirchhoff_target(K, j, y[i], dx[i])
+        if np.isfinite(d) and g > K.node_glin[j]:
             dx[i] = d
     for c in range(LP.cl_root.size):
         best = -1.0
@@ -549,21 +554,23 @@ def _kirchhoff_update(K, LP, A, y, dx):
 
 @jit
 def _clip_nodes(K, LP, A, Wk, y, n_p):
-    """Exact balance of the free junctions joined only by peeling channels and check
-    valves (``K.node_clip``), inside each Newton iterate.
+    """Discrete maximum principle at free junctions joined only by peeling channels and
+    check valves (``K.node_clip``), inside each Newton iterate.
 
     Such a node stores nothing and every face flux has the sign of its pressure
     difference, so its balanced pressure lies between the lowest and highest of its
-    neighbours (flow inlets excepted), and its inflow falls with its pressure: given
-    its neighbours, the balance is solved exactly in that range (bracketed,
-    :func:`_node_root`). Between nearly dry cells, or behind a closed check valve, the
-    balance is flat (conductances ~1e-30, or the valve's leak): a Newton iterate left
-    that range by tens of kPa with a residual of 1e-29 m^3 and looked converged, or
-    diverged, or crept (behind a valve: 1e10 error-norm units per step, measured);
-    projecting it back into the range kept it on a bound for many iterations (a
-    serpentine of dry channels filling through its junctions failed; a binary tree of
-    8191 dry channels filled in 87 steps where the exact balance takes 45). The
-    increment that counts for convergence is the one taken.
+    neighbours (flow inlets excepted), and its inflow falls with its pressure. Between
+    nearly dry cells, or behind a closed check valve, the balance is flat
+    (conductances ~1e-30, or the valve's leak): a Newton iterate can leave that range by
+    tens of kPa with a residual of 1e-29 m^3 and look converged, or diverge, or creep
+    (behind a valve: 1e10 error-norm units per step, measured). An iterate that leaves
+    the range -- and every node on a check valve -- is balanced exactly in it, given its
+    neighbours (bracketed, :func:`_node_root`); projecting it onto the bound instead
+    held it there for many iterations (a serpentine of dry channels filling through its
+    junctions failed at 4 of 12 segment/tolerance pairs). An iterate in range is kept:
+    balancing every one exactly changed nothing in accuracy and took the valve cascade
+    3142 steps instead of 2985 (each root ~20 inflow evaluations). The increment that
+    counts for convergence is the one taken.
     """
     nc = K.n_cells
     n_valve = 0
@@ -576,6 +583,8 @@ def _clip_nodes(K, LP, A, Wk, y, n_p):
         if not lo <= hi:
             continue
         n_valve += 1 if valve else 0
+        if not valve and lo <= y[i] <= hi:
+            continue                    # (Newton's iterate in range: kept)
         v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
         Wk.inc[i] = v - (y[i] - Wk.dx[i])
         y[i] = v

@@ -184,21 +184,31 @@ def test_pump_through_a_manifold_behind_a_sealing_contact_gap():
     assert res.stats["steps"] < 2 * ref.stats["steps"]
 
 
-@pytest.mark.xfail(strict=True, reason="bug 'leaky pump node over a sealing contact "
-                   "gap': at a 1e-13 m contact gap the pump's consistent start is 2.5 MPa "
-                   "(all of it leaks through the 10 um manifold), and the junction between "
-                   "the pump's manifold and the dry channel creeps down from there by 0.7 "
-                   "per Newton iteration (the peeling flux ~ p^4 seen from above, plain "
-                   "update on a manifold node): the start fails after 12 iterations and "
-                   "the first step diverges (singular matrix at t = 0). Fails the same "
-                   "before the fed-cluster and node_fed fixes (checked at 7b9c998)")
 def test_leaky_pump_through_a_manifold_behind_a_sealing_contact_gap():
-    net = _pump_manifold_channel(contact_gap=1e-13)
-    net.add_outlet("o")
-    net.add_manifold("leak", "in", "o", length=10e-3, radius=1e-5)
-    res = pn.simulate(net, 0.2, cells=16, save_at=np.linspace(0, 0.2, 5))
+    """Bug 'leaky pump node over a sealing contact gap': the same, with a 10 um leak from
+    the pump to an outlet. Leak-only, the pump would stand at 2.5 MPa; the flux into the
+    dry channel grows like p^4 from there, and the plain Newton update of the junction
+    (on a manifold, so it was not transformed) closed only a quarter of the gap per
+    iteration: the start failed after 12 iterations, the first step with a singular
+    matrix. The junction's update is now taken in its channel's potential while that
+    channel conducts more than its manifold (stepper._kirchhoff_update): the start lands
+    at 9.8 kPa, and at rtol 1e-6 the run agrees with the default contact gap to 3.5e-4
+    (1e-5 at rtol 1e-8: measured; the gap changes the dry law)."""
+    def leaky(**kw):
+        net = _pump_manifold_channel(**kw)
+        net.add_outlet("o")
+        net.add_manifold("leak", "in", "o", length=10e-3, radius=1e-5)
+        return net
+
+    t = np.linspace(0, 0.2, 5)
+    res = pn.simulate(leaky(contact_gap=1e-13), 0.2, cells=16, save_at=t, rtol=1e-6)
     assert res.mass_balance_error() < 1e-12
+    np.testing.assert_allclose(res.boundary_volume("in"), 1e-9 * res.t, rtol=1e-9,
+                               atol=1e-20)
     assert np.all(res.node_pressure("j")[1:] > res.pressure("c")[1:, 0])
+    assert res.node_pressure("in")[0] < 0.1 * 2.5e6       # not the leak-only start
+    ref = pn.simulate(leaky(), 0.2, cells=16, save_at=t, rtol=1e-6)
+    np.testing.assert_allclose(res.node_pressure("in"), ref.node_pressure("in"), rtol=1e-3)
 
 
 def test_pump_into_a_sealed_channel_runs_and_has_no_steady_state():

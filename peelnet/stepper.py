@@ -1133,6 +1133,13 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
     maxit = io[IO.MAXIT]
     if not fresh:
         maxit = min(maxit, 4)          # a stale matrix gets a few tries, then a fresh one
+    if reinit:
+        # a one-off consistent solve gets more: the entrance faces of many dry channels
+        # on one manifold chain draw ~p^4 together, and from the prescribed pressure the
+        # chain's far end closes only a quarter of its gap per iteration (a 30000-channel
+        # ladder array needed ~40 and, refused after 12, started from the dry state and
+        # diverged)
+        maxit = max(maxit, REINIT_MAXIT)
     kappa = fo[FO.REINIT_TOL] if reinit else fo[FO.KAPPA]
     crate = 1.0          # measured within each solve (see the module docstring)
     if ist[IST.STORE_NOW] != 0 and not fresh and not reinit and st[ST.CRATE] > 0.0:
@@ -1204,8 +1211,9 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             # beside open faces (the README valve slam took 20 000 steps per ms; near
             # steady, a random network with floating clusters rejected 40% of its
             # steps on the cells taking a node's imbalance and drifted off the steady
-            # flows by 3e-3: 58670 steps to 100 s, 1106 now). They must be volumes the area law can hold (above the floor): an outflow
-            # overestimated by the Newton error could book a squeezed cell below it.
+            # flows by 3e-3: 58670 steps to 100 s, 1106 now). They must be volumes the
+            # area law can hold (above the floor): an outflow overestimated by the
+            # Newton error could book a squeezed cell below it.
             ok_prev = reinit or ist[IST.STORE_NOW] != 0 or _bookable(K, LP, A, Wk, n_p, False)
             if ist[IST.STORE_NOW] != 0:
                 if ok_prev:
@@ -1291,8 +1299,8 @@ def _booking_cell(K, LP, A, j):
     member that has one. A member's own imbalance carries ``h_b`` times its manifolds'
     flux error (conductances ~1e-9 m^3/(Pa s), so a converged 1e-3 Pa is 1e-15 m^3 per
     ms -- more than a dry cell holds, and near steady more than a stiff cell's error
-    weight); the cluster's sum does not (its manifold fluxes cancel), and it is all
-    that has to be booked."""
+    weight); the cluster's net residual, summed by the kernel over the faces leaving
+    it (``Wk.R[n_p + c]``), does not, and it is all that has to be booked."""
     c = K.node_clu[j]
     if c < 0:
         return _imbalance_cell(K, LP, A, j)
@@ -1417,6 +1425,9 @@ def _book(K, LP, A, Wk, st, n_p):
 #: a cell whose faces pass this many times more than it stores within a step is stiff
 #: (see _project_cells)
 STIFF = 100.0
+
+#: Newton iterations allowed to a consistent re-initialisation (see _newton)
+REINIT_MAXIT = 60
 
 
 @jit

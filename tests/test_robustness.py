@@ -123,6 +123,38 @@ def test_two_stage_ladder_fills_from_dry():
     assert 0.0 < t_b < 1.0
 
 
+def test_consistent_start_of_a_long_chain_of_dry_channels():
+    """2000 dry channels on 0.2 mm manifold chains: at the consistent start their
+    entrance faces draw ~p^4 together, and from the inlet pressure the chain's far end
+    closed only a quarter of its gap per Newton iteration; refused after 12 iterations,
+    the run started from the dry state and failed at t = 0 (the same in a 30000-channel
+    ladder of 1 mm manifolds, benchmarks/topology_scaling.py). The start now balances
+    the chain: its pressures fall along it from the inlet, all positive."""
+    from netgen import CHANNEL
+
+    n = 2000
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    for i in range(n):
+        net.add_junction(f"a{i}")
+        net.add_junction(f"b{i}")
+    kw = dict(length=1e-3, radius=0.2e-3)
+    net.add_manifold("mi0", "in", "a0", **kw)
+    net.add_manifold(f"mo{n - 1}", f"b{n - 1}", "out", **kw)
+    for i in range(n):
+        net.add_channel(f"c{i}", f"a{i}", f"b{i}", **CHANNEL)
+        if i:
+            net.add_manifold(f"mi{i}", f"a{i - 1}", f"a{i}", **kw)
+        if i < n - 1:
+            net.add_manifold(f"mo{i}", f"b{i}", f"b{i + 1}", **kw)
+    res = pn.simulate(net, 0.01, cells=8, rtol=1e-3, save_at=[0.0, 0.01], fields=False)
+    assert res.stats["reinitialisation_failures"] == 0
+    a0 = np.array([res.node_pressure(f"a{i}")[0] for i in range(0, n, 100)])
+    assert np.all(a0 > 0) and np.all(np.diff(a0) < 0) and a0[0] < 30e3
+    assert res.mass_balance_error() < 1e-9
+
+
 # -------------------------------------------------------------------- syringe pumps
 def test_syringe_pump_into_sealed_channel_similarity_exponents():
     """Constant flux Q into a dry sealed channel, thin-gap law: the inlet pressure grows

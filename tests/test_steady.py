@@ -159,3 +159,25 @@ def test_steady_only_never_loads_the_transient_machinery():
     assert "peelnet.steady_state" in out
     for mod in ("peelnet.stepper", "peelnet.transient", "peelnet.kernels", "peelnet.linalg"):
         assert mod not in out
+
+
+def test_steady_of_a_large_lattice_at_the_default_tolerance():
+    """A 71 x 71 lattice (9942 channels): refused at the default tol (1.9e-13 against
+    1e-13) while an edge law was checked against the rounding of one of the two flow
+    evaluations it compares; a 123 x 123 lattice at 1.4e-12. Both carry their own
+    rounding now, and the node balances are at round-off."""
+    from netgen import square_lattice
+
+    net = square_lattice(71)
+    sol = pn.steady(net)
+    assert sol.residual <= 1e-13
+    g = net.graph
+    bal, mag = {}, {}
+    for u, v, k in g.edges(keys=True):
+        q = sol.flow(k)
+        bal[u] = bal.get(u, 0.0) - q
+        bal[v] = bal.get(v, 0.0) + q
+        mag[u] = mag.get(u, 0.0) + abs(q)
+        mag[v] = mag.get(v, 0.0) + abs(q)
+    free = [n for n in net.nodes if g.nodes[n]["kind"] == "junction"]
+    assert max(abs(bal[n]) / mag[n] for n in free) < 1e-14     # (measured 3e-16)

@@ -482,10 +482,11 @@ def _inverse_J(target, U0, alpha, Uc, Jc, Ic, thin, guess):
 
 
 @jit
-def _kirchhoff_target(K, j, p, dxi):
+def _kirchhoff_target(K, j, p, dxi, gmin):
     """Potential-space increment at free node ``j`` for the linear step ``dxi``:
     ``Phi^-1(Phi(p) + K(p) dxi) - p`` in the law of the node's most conductive peeling
-    face at ``p``; ``nan`` when the node has none (or only valve laws)."""
+    face at ``p``, and that face's conductance; ``nan`` when the node has none (or only
+    valve laws), or when it conducts no more than ``gmin`` (then nothing is inverted)."""
     best = -1.0
     l = -1
     for k in range(K.node_face_off[j], K.node_face_off[j + 1]):
@@ -499,8 +500,8 @@ def _kirchhoff_target(K, j, p, dxi):
         if g > best:
             best = g
             l = lf
-    if l < 0:
-        return np.nan, 0.0
+    if l < 0 or not best > gmin:
+        return np.nan, best
     r = law_eval(p, 0.0, K.law_U0[l], K.law_alpha[l], 0.0, K.law_Uc[l], K.law_Jc[l],
                  K.law_Ic[l], K.law_thin[l])
     target = r[4] + r[3] * K.law_alpha[l] * dxi
@@ -534,8 +535,8 @@ def _kirchhoff_update(K, LP, A, y, dx):
         if K.node_law[j] < 0 or A.node_on[j] == 0 or K.node_clu[j] >= 0:
             continue
         i = nc + j
-        d, g = _kirchhoff_target(K, j, y[i], dx[i])
-        if np.isfinite(d) and g > K.node_glin[j]:
+        d, _ = _kirchhoff_target(K, j, y[i], dx[i], K.node_glin[j])
+        if np.isfinite(d):
             dx[i] = d
     for c in range(LP.cl_root.size):
         best = -1.0
@@ -543,7 +544,7 @@ def _kirchhoff_update(K, LP, A, y, dx):
         for k in range(LP.cl_off[c], LP.cl_off[c + 1]):
             j = LP.cl_mem[k]
             i = nc + j
-            d, g = _kirchhoff_target(K, j, y[i], dx[i])
+            d, g = _kirchhoff_target(K, j, y[i], dx[i], -1.0)
             if np.isfinite(d) and g > best:
                 best = g
                 shift = d - dx[i]

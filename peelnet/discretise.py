@@ -49,8 +49,8 @@ Kern = namedtuple("Kern", [
     # Jacobian positions in the CSR data array
     "cell_pos", "face_pos",  # (n_cells, 2): diag, ctrl ; (n_faces, 6): LL LR RL RR Lc Rc
     # free nodes: Kirchhoff-transformed Newton update (node_law -1: plain update), the
-    # summed conductance of each one's manifolds and check valves (m^3/(Pa s); the update
-    # of a node with both is transformed only where a peeling face conducts more), and
+    # summed conductance of each one's manifolds (m^3/(Pa s), inf on a check valve; the
+    # update of a node with both is transformed only where a peeling face conducts more), and
     # the peeling faces at each node (CSR-like: node_face[node_face_off[j]:...[j+1]])
     "node_law", "node_glin", "node_face_off", "node_face",
     # chambers: compliance (m^3/Pa; 0 for a junction) of each free node, and the CSR

@@ -68,7 +68,8 @@ class Options:
         Mass balance does not depend on it (volumes are booked from fluxes).
     max_newton : int
         Newton iterations per attempt with a fresh matrix (12: the first step from dry
-        into arrays of 3000 or more channels needs 9-12); a kept matrix gets 4.
+        into arrays of 3000 or more channels needs 9-12); a kept matrix gets 4, the
+        consistent start (at the start and after a jump) at least 60.
     dgmax, msbp : float, int
         Refresh the kept matrix when ``h_b`` changed by more than ``dgmax`` (relative)
         or after ``msbp`` steps.
@@ -1196,19 +1197,25 @@ def _volume_defect(stp: Stepper) -> float:
 
 def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
     wk = stp.work
+    R = wk.R[:stp.system.n_p]          # (past n_p: the floating clusters' net residuals)
     scale = np.where(wk.scale > 0, wk.scale, 1.0)
     worst_i = int(np.argmax(np.abs(wk.err / scale))) if np.any(wk.err) else \
-        int(np.argmax(np.abs(wk.R)))
+        int(np.argmax(np.abs(R)))
     where = stp.describe_unknown(worst_i)
     h = float(stp.st[ST.H])
     why = S.FAIL_TEXT.get(int(stp.ist[IST.FAIL_WHERE]), "")
+    start = ""
+    if stp.cnt[S.CNT.REINIT_FAIL] > 0 and stp.cnt[S.CNT.NREINIT] == 0:
+        start = (f" The consistent start (node pressures balanced against the cells) did "
+                 f"not converge in {S.REINIT_MAXIT} Newton iterations; the run went on from "
+                 f"the initial state as given.")
     msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}"
            f"{' (last: ' + why + ')' if why else ''}; last step size {h:.3g} s, worst "
            f"unknown {where}, last Newton increment {stp.st[ST.LAST_DX]:.3g} (error-norm "
            f"units), largest residual "
-           f"{float(np.max(np.abs(wk.R))) if wk.R.size else 0.0:.3g} m^3. The result up to "
+           f"{float(np.max(np.abs(R))) if R.size else 0.0:.3g} m^3.{start} The result up to "
            f"t = {res.t[-1] if res.t.size else 0:.6g} s (the last reached state included) "
            f"is attached as .result. Try a smaller first_step, a looser rtol, or "
            f"method='euler'.")
     return SolverError(msg, result=res, time=stp.t, step=h, worst=where,
-                       residual=float(np.max(np.abs(wk.R))) if wk.R.size else None)
+                       residual=float(np.max(np.abs(R))) if R.size else None)

@@ -315,3 +315,34 @@ def test_cluster_net_residual_is_free_of_its_manifolds():
     Ra, Rb = run(K, y2, ncl), run(stiff, y2, ncl)
     np.testing.assert_array_equal(Ra[n_p:], Rb[n_p:])
     assert np.abs(Ra[nc:n_p] - Rb[nc:n_p]).max() > 1e3 * np.abs(Ra[n_p:]).max()
+
+
+@pytest.mark.parametrize("method", ["sparse", "band"])
+def test_cluster_row_from_the_net_residual_solves_the_same_system(method):
+    """``linalg.solve_nodes`` given the clusters' net residuals (``b[n_p + c]``) solves
+    the same linear system as given the members' entries alone (which it sums): in a wet
+    state, where no cancellation matters, the two agree to round-off."""
+    from peelnet.kernels import assemble_step
+
+    system = discretise(ladder(stages=3, n=4), cells=4)
+    K = system.kern
+    n_p, ncl = system.n_p, len(system.clusters)
+    act = linalg.full_active(system.cell_offset, len(system.free_nodes), system.n_faces)
+    rng = np.random.default_rng(5)
+    y = rng.uniform(5e3, 2.5e4, n_p)
+    P = np.concatenate([y, system.bc_pressures(0.0)])
+    R = np.zeros(n_p + ncl)
+    Jd = np.zeros(system.nnz)
+    z = np.zeros(K.n_cells)
+    hb = 1e-4
+    Vh = np.zeros(n_p)
+    assemble_step(K, act, P, np.zeros(0), True, hb, hb, Vh, R, Jd, np.zeros(n_p),
+                  np.zeros(system.n_bnd), z.copy(), z.copy(), z.copy(), z.copy())
+    plan = linalg.make_plan_for(system, method=method)
+    work = linalg.make_work(plan)
+    assert linalg.factor(plan, work, Jd, act, hb) == 0
+    x_sum, x_net = np.zeros(n_p), np.zeros(n_p)
+    linalg.solve(plan, work, Jd, -R[:n_p].copy(), x_sum, act)
+    linalg.solve(plan, work, Jd, -R.copy(), x_net, act)
+    np.testing.assert_allclose(x_net, x_sum, rtol=1e-9, atol=1e-9 * np.abs(x_sum).max())
+    assert np.abs(x_sum).max() > 0.0

@@ -248,6 +248,25 @@ def test_failure_raises_with_partial_result():
     assert "t = " in str(e) and "worst unknown" in str(e)
 
 
+def test_failure_report_with_a_floating_cluster():
+    """The report's worst unknown and largest residual are taken over the unknowns (the
+    work array of residuals also holds the floating clusters' net residuals), and the
+    consistent start is mentioned only when it failed."""
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_outlet("out")
+    net.add_junction("j1")
+    net.add_junction("j2")
+    net.add_channel("c1", "in", "j1", length=10e-3, **CH)
+    net.add_manifold("m", "j1", "j2", length=5e-3, radius=0.5e-3)
+    net.add_channel("c2", "j2", "out", length=10e-3, **CH)
+    with pytest.raises(SolverError) as err:
+        pn.simulate(net, 0.1, cells=8, first_step=1e-6, dt_min=1e-3)
+    msg = str(err.value)
+    assert "worst unknown" in msg and "consistent start" not in msg
+    assert err.value.worst.startswith(("channel", "node"))
+
+
 def test_step_budget_stops_cleanly():
     net = manifold_network()
     res = pn.simulate(net, 10.0, cells=8, max_steps=20)

@@ -56,8 +56,9 @@ Kern = namedtuple("Kern", [
     # chambers: compliance (m^3/Pa; 0 for a junction) of each free node, and the CSR
     # position of its diagonal
     "node_C", "node_dpos",
-    # free nodes whose Newton iterates are projected between their neighbours' pressures
-    # (joined by peeling channels and check valves only): their faces, CSR-like
+    # free nodes whose Newton iterates are kept between their neighbours' pressures
+    # (joined by peeling channels and check valves only; see stepper._clip_nodes): their
+    # faces, CSR-like
     "node_clip_off", "node_clip",
     # channel structure for the active set: cell offsets, first face, whether the start /
     # end has a node face, channels that stay fully active (valves, pre-wet), the P slots
@@ -77,7 +78,7 @@ Kern = namedtuple("Kern", [
     # check valves (itself included): they can push fluid into dry channels
     "node_bk_dir", "node_bk_node", "node_src", "node_fed",
     # floating manifold clusters: each free node's cluster (-1: none), and every face of
-    # each free node (CSR-like; the fed clusters' common pressure is balanced exactly)
+    # each free node (CSR-like; each cluster's common pressure is balanced exactly)
     "node_clu", "node_all_off", "node_all",
 ])
 
@@ -734,7 +735,7 @@ def _discretise(net, cells) -> System:
             if 0 <= j < len(free_nodes):
                 if flaw[f] < 0:
                     has_linear[j] = True           # (always in the active set)
-                    # (a check valve's node is balanced exactly instead)
+                    # (a node on a check valve keeps the plain update)
                     node_glin[j] += np.inf if fkind[f] == CHECK else fcond[f]
                 elif node_law[j] < 0:
                     node_law[j] = flaw[f]
@@ -757,7 +758,8 @@ def _discretise(net, cells) -> System:
     node_face = np.array([f for x in nf_lists for f in x], dtype=np.int64)
     # free nodes joined only by peeling channels and check valves: every face flux has
     # the sign of its pressure drop (and vanishes with it), so the balanced pressure lies
-    # between the neighbours' (the stepper projects Newton iterates there); their faces
+    # between the neighbours' (the stepper balances Newton iterates that leave that range
+    # exactly in it); their faces
     clip_lists = [[] for _ in free_nodes]
     clip_ok = [True] * len(free_nodes)
     for f in range(n_faces):
@@ -766,7 +768,7 @@ def _discretise(net, cells) -> System:
             if 0 <= j < len(free_nodes):
                 clip_ok[j] = clip_ok[j] and fkind[f] != LINEAR
                 clip_lists[j].append(f)
-    # (a chamber stores: it is not projected)
+    # (a chamber stores: it is not balanced so)
     clip_lists = [x if ok and node_C[j] == 0.0 else [] for j, (x, ok) in
                   enumerate(zip(clip_lists, clip_ok))]
     node_clip_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)

@@ -19,7 +19,7 @@ inside it, the cubic ``x^2 (2 band - x) / band^2``, equal in value and slope to 
 both ends (C1, monotone, below the ramp by at most ``4 band / 27``). The smoothing lies on
 the open side only, so a valve passes nothing while ``p_L - p_R <= p_crack`` and every
 face flux still has the sign of its pressure drop when ``p_crack = 0`` (the junctions'
-discrete maximum principle, which the stepper's Newton projection relies on). A closed
+discrete maximum principle, which the stepper's exact junction balance relies on). A closed
 valve leaks ``CHECK_LEAK`` of its open conductance (``q = g CHECK_LEAK (p_L - p_R)`` added
 everywhere): a junction between two closed check valves keeps a non-singular row, and the
 flow is strictly monotone in the pressure drop (a unique steady state). ``band = 0`` is

@@ -35,8 +35,9 @@ the 64-cell channel).
 - *flux booking*: the stored volumes are booked from the fluxes of the last evaluated
   iterate, ``V_{n+1} = Vhist + h_b F`` for every cell, and the residual imbalance of
   every junction is booked into the cell of one of its peeling faces (or out through
-  the boundary its manifolds reach); the pressures then agree with the booked volumes
-  to the Newton tolerance (reported as ``volume_defect``).
+  the boundary its manifolds reach; a floating manifold cluster books its net residual,
+  summed by the kernel over the faces leaving it, into one cell); the pressures then
+  agree with the booked volumes to the Newton tolerance (reported as ``volume_defect``).
 
 Boundary volumes are integrated with the same formula either way, so ``sum V - sum B``
 is invariant to round-off whatever the Newton tolerance.
@@ -524,8 +525,9 @@ def _kirchhoff_update(K, LP, A, y, dx):
     update closed only a quarter of the way per iteration (a leaky pump's junction at
     2.5 MPa over a channel at a 1e-13 m contact gap failed to start). This applies to
     free nodes with peeling channels -- to one also on manifolds while its channel
-    conducts more than they do together (``K.node_glin``; not on a check valve, whose
-    node is balanced exactly, see :func:`_clip_nodes`) -- and to the common
+    conducts more than they do together (``K.node_glin``; not on a check valve: a node
+    joined only by channels and check valves is balanced exactly, see
+    :func:`_clip_nodes`, one also on a manifold keeps the plain update) -- and to the common
     pressure of each floating manifold cluster (its manifolds cancel in the cluster's
     balance, so channels set it): the member with the most conductive channel gives the
     shift, which every member takes. ``dx`` is overwritten with the actual increments.
@@ -587,7 +589,9 @@ def _clip_nodes(K, LP, A, Wk, y, n_p):
         if not valve and lo <= y[i] <= hi:
             continue                    # (Newton's iterate in range: kept)
         v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
-        Wk.inc[i] = v - (y[i] - Wk.dx[i])
+        prev = y[i] - Wk.dx[i]
+        Wk.inc[i] = v - prev
+        Wk.dx[i] = v - prev              # (y - dx stays the previous iterate)
         y[i] = v
     if n_valve < 2:
         return
@@ -608,6 +612,7 @@ def _clip_nodes(K, LP, A, Wk, y, n_p):
             v = _node_root(K, A, LP, Wk, y, j, lo, hi, n_p)
             moved = max(moved, abs(v - y[i]) / max(abs(v), 1.0))
             Wk.inc[i] += v - y[i]        # (still measured from the previous iterate)
+            Wk.dx[i] += v - y[i]
             y[i] = v
         if moved <= 1e-14:
             break
@@ -756,6 +761,7 @@ def _cluster_roots(K, LP, A, Wk, y, n_p):
             i = nc + LP.cl_mem[k]
             y[i] += s
             Wk.inc[i] += s
+            Wk.dx[i] += s                # (y - dx stays the previous iterate)
 
 
 @jit
@@ -1184,6 +1190,7 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
         for i in range(n_p):
             yi = y[i] + Wk.dx[i]
             if abs(yi) < flush:
+                Wk.dx[i] = -y[i]         # (y - dx stays the previous iterate)
                 yi = 0.0
             y[i] = yi
         _clip_nodes(K, LP, A, Wk, y, n_p)
@@ -1373,12 +1380,13 @@ def _book(K, LP, A, Wk, st, n_p):
     """Booked volumes of the accepted step, into ``Wk.V``: ``Vhist + h_b F`` of the last
     evaluated iterate for every active cell (``V - R``), the dry volume for the others,
     and each junction's residual imbalance moved into the cell of one of its active
-    peeling faces -- or out through the prescribed-pressure boundary its manifolds
-    reach (``Wk.bnew``) over manifolds and check valves, or else into the cell of the
-    nearest node with peeling faces reached over them. A flow inlet is booked as
-    delivering its prescribed rate, its imbalance like a junction's. An imbalance with
-    nowhere to go is added to ``ST.UNBOOKED`` (it only arises at a node cut off from
-    every active cell, where it is zero)."""
+    peeling faces (a floating cluster's net residual, ``Wk.R[n_p + c]``, into one cell
+    for all its members: :func:`_booking_cell`) -- or out through the prescribed-pressure
+    boundary its manifolds reach (``Wk.bnew``) over manifolds and check valves, or else
+    into the cell of the nearest node with peeling faces reached over them. A flow inlet
+    is booked as delivering its prescribed rate, its imbalance like a junction's. An
+    imbalance with nowhere to go is added to ``ST.UNBOOKED`` (it only arises at a node
+    cut off from every active cell, where it is zero)."""
     nc = K.n_cells
     n_ch = K.ch_off.size - 1
     for ch in range(n_ch):

@@ -1206,9 +1206,10 @@ def _solver_error(stp: Stepper, status: int, res: Result) -> SolverError:
     why = S.FAIL_TEXT.get(int(stp.ist[IST.FAIL_WHERE]), "")
     start = ""
     if stp.cnt[S.CNT.REINIT_FAIL] > 0 and stp.cnt[S.CNT.NREINIT] == 0:
-        start = (f" The consistent start (node pressures balanced against the cells) did "
-                 f"not converge in {S.REINIT_MAXIT} Newton iterations; the run went on from "
-                 f"the initial state as given.")
+        limit = max(int(stp.io[IO.MAXIT]), S.REINIT_MAXIT)
+        start = (f" The consistent start (node pressures balanced against the cells) "
+                 f"failed (Newton, at most {limit} iterations); the run went on from the "
+                 f"initial state as given.")
     msg = (f"simulation failed at t = {stp.t:.6g} s: {S.STATUS_TEXT.get(status, status)}"
            f"{' (last: ' + why + ')' if why else ''}; last step size {h:.3g} s, worst "
            f"unknown {where}, last Newton increment {stp.st[ST.LAST_DX]:.3g} (error-norm "

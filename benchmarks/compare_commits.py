@@ -11,6 +11,8 @@ Cases (whole ``simulate`` calls, warm cache):
 
 * ``channel`` -- dry full-law channel (50 mm, r 0.25 mm, a 2.11 mm^2/MPa, 30 kPa), 64
   cells, rtol 1e-4, to front 0.8 L, final state saved;
+* ``small`` -- the same channel at 24 cells, rtol 1e-3 (L1 ~ 1e-3 against the similarity
+  solution; ~100 steps, so the call's fixed cost is a large part);
 * ``array`` -- ``networks/array120.toml`` (32 cells, to 0.5 s), 5 saved times, no fields;
 * ``cascade`` -- ``networks/valve_cascade.toml`` (64 cells, 4.5 s), no saves.
 
@@ -39,7 +41,7 @@ sys.path.insert(0, sys.argv[1])
 import numpy as np
 import peelnet as pn
 case, inner, root = sys.argv[2], int(sys.argv[3]), sys.argv[4]
-if case == "channel":
+if case in ("channel", "small"):
     from peelnet.reference import Similarity
     L, R, A, MU, P0 = 50e-3, 0.25e-3, 2.11e-12, 1e-3, 30e3
     t_end = float((0.8 * L / Similarity(P0, R, A, MU).eta_f) ** 2)
@@ -47,7 +49,8 @@ if case == "channel":
     net.add_inlet("in", pressure=P0)
     net.add_junction("end")
     net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
-    go = lambda: pn.simulate(net, t_end, cells=64, rtol=1e-4, save_at=[t_end])
+    n, rtol = (64, 1e-4) if case == "channel" else (24, 1e-3)
+    go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[t_end])
 elif case == "array":
     sc = pn.load_scene(root + "/networks/array120.toml")
     t = [0.1, 0.15, 0.2, 0.3, 0.5]

@@ -5,7 +5,7 @@ Two problems, the same finite-volume discretisation for every solver:
 * **single channel** (issue 13): dry full-law channel, L = 50 mm, r = 0.25 mm,
   a = 2.11 mm^2/MPa, water, 30 kPa inlet step at t = 0, sealed end, contact gap 1e-13 m,
   run until the exact front is at 0.8 L. Error: L1 of the cell pressures against cell
-  averages of the similarity solution, relative to ``p0 * front``. Cells 32..512 and
+  averages of the similarity solution, relative to ``p0 * front``. Cells 16..512 and
   several rtols per solver.
 * **120-channel array** (``networks/array120.toml``, 32 cells per channel, fill to
   0.5 s): a DAE (cells store, manifold junctions do not). Errors: max relative error of
@@ -263,6 +263,20 @@ def at_error(rows, key, targets):
                      for s in solvers} for t in targets}
 
 
+def upper_bounds(rows, key, targets):
+    """Per target, the solvers whose fastest run already meets it: their time at the
+    target is that run's, an upper bound (the sweep did not reach the target from above
+    for them)."""
+    out = {}
+    for t in targets:
+        out[str(t)] = []
+        for s in sorted({r["solver"] for r in rows}):
+            mine = [r for r in rows if r["solver"] == s and key in r and "wall" in r]
+            if mine and min(mine, key=lambda r: r["wall"])[key] <= t:
+                out[str(t)].append(s)
+    return out
+
+
 def per_step(rows, cells, rtol):
     out = {}
     for r in rows:
@@ -279,9 +293,12 @@ def part_channel(args, log):
     case = ChannelCase()
     runners = case.runners(args.lsoda or not args.quick, args.quick)
     if args.quick:
-        cells, rtols = [32, 64, 128, 256], [1e-3, 1e-4, 1e-5]
+        cells, rtols = [16, 24, 32, 64, 128, 256], [1e-3, 1e-4, 1e-5]
     else:
-        cells, rtols = [32, 48, 64, 96, 128, 192, 256, 384, 512], [1e-3, 1e-4, 1e-5, 1e-6]
+        # from 16 cells: at 32 peelnet is already below L1 = 1e-3, so its time at 1e-3
+        # was that of its fastest run, an upper bound (``upper_bounds``)
+        cells = [16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512]
+        rtols = [1e-3, 1e-4, 1e-5, 1e-6]
     configs = [(n, r) for n in cells for r in rtols]
     if args.quick:
         configs.append((512, 1e-4))          # for the per-step costs at 512 cells
@@ -296,6 +313,7 @@ def part_channel(args, log):
     steps = {f"{n} cells, rtol {rt:.0e}": per_step(rows, n, rt)
              for n in (64, 512) for rt in ((1e-4,) if args.quick else (1e-4, 1e-6))}
     return dict(t_end=case.t_end, first_call_s=first, rows=rows, time_at_l1=at,
+                time_at_l1_upper_bound=upper_bounds(rows, "l1", (1e-3, 2e-4)),
                 per_step=steps,
                 setup=dict(L=L, r=R, a=A, mu=MU, p0=P0, contact_gap=CONTACT))
 

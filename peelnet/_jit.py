@@ -20,7 +20,7 @@ from pathlib import Path
 import numba
 from numba.core import types as _types
 
-__all__ = ["jit", "cache_dir", "record", "Record"]
+__all__ = ["jit", "cache_dir", "record", "Record", "call_kept"]
 
 
 def _compiled_sources(here: Path) -> list:
@@ -156,3 +156,24 @@ def record(nt) -> Record:
     compiled twice); a record is one reference, and its converter is compiled once per
     namedtuple type (one converter for a tuple of tables measured slower to compile)."""
     return _record_of(nt)
+
+
+def call_kept(memo: dict, disp, *args):
+    """``disp(*args)``, through the entry point of the compiled overload the first call
+    dispatched to, kept in ``memo`` (a system's memo): later calls skip numba's typing
+    of every argument (5-10 us a call with a record among them, ~20 us for the time
+    loop's fifteen). Only for call sites whose argument types are fixed by their
+    construction -- the system's records and arrays it makes itself (float64 or int64,
+    C order): an entry point does not check them. A TypeError from it (another type
+    after all) falls back to the dispatcher."""
+    ep = memo.get(disp)
+    if ep is not None:
+        try:
+            return ep(*args)
+        except TypeError:
+            memo.pop(disp, None)
+    out = disp(*args)
+    cres = disp.overloads.get(tuple(disp.typeof_pyval(a) for a in args))
+    if cres is not None:
+        memo[disp] = cres.entry_point
+    return out

@@ -1461,7 +1461,7 @@ def _pressure_of_volume(K, i, v, pc):
     return (X - K.law_U0[l] + K.cell_beta[i] * pc) / K.law_alpha[l]
 
 
-@jit
+@jit(inline="always")      # (a call per cell in _book_storage's loop: 1.8x slower)
 def _volume_of_pressure(K, i, p, pc):
     """Stored volume of cell ``i`` at pressure ``p`` under control pressure ``pc`` and
     its derivative in ``p`` (the area law alone; the inverse of

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
-from ._jit import record
+from ._jit import call_kept, record
 from .errors import SolverError
 from .kernels import assemble, cell_areas, kern_record, snapshot_rows
 from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
@@ -190,12 +190,19 @@ def empty_active(system) -> "object":
     return act
 
 
+#: monitor fields every stepper of a system shares (read-only geometry)
+_MON_SHARED = frozenset(("ch_off", "z_end", "w_first", "w_last", "cell_z", "v_cell", "v_ctrl",
+                         "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul", "v_close", "v_open"))
+
+
 class _StepperTemplate:
     """What every :class:`Stepper` of one system starts from, computed once per system
     (kept in ``System.memo``): schedule tables, breakpoints, the front and valve monitor,
     the active-set layouts. A stepper takes copies of the arrays it changes."""
 
     def __init__(self, sysm: System):
+        self.system = sysm
+        self.sched0 = self.sched0_record = None    # the schedule table without located jumps
         offs, times, left, right, is_fun = schedule_tables(sysm)
         self.sched_parts = (offs, times, left, right, is_fun)
         self.funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
@@ -232,14 +239,60 @@ class _StepperTemplate:
 
     def monitor(self):
         """A fresh monitor (the read-only geometry shared, the state copied)."""
-        shared = ("ch_off", "z_end", "w_first", "w_last", "cell_z", "v_cell", "v_ctrl",
-                  "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul", "v_close", "v_open")
         return self.mon._replace(**{k: v.copy() for k, v in self.mon._asdict().items()
-                                    if k not in shared})
+                                    if k not in _MON_SHARED})
 
     def active(self, active_set: bool):
         src = self._empty if active_set else self._full
         return type(src)(*(a.copy() for a in src))
+
+    # -- work tables kept for the next run ------------------------------------------------
+    # A run's mutable tables (linear-algebra work, step work, history, monitor, active
+    # set) and their records (``_jit.record``: ~9 us each to make) are handed back by
+    # simulate when it ends and reset for the next run of the same system, instead of
+    # being made afresh (~0.15 ms of a 1 ms fixed cost per call, benchmarks/sundials_wp.py).
+    _POOL_SIZE = 2
+
+    def tables(self, plan, threads: bool, active_set: bool, n_fun_vals: int):
+        """``(key, tables, records)`` for one run: ``tables = (lin, work, hist, mon,
+        act)`` in the state a fresh stepper starts from (a kept set is reset to it)."""
+        key = (bool(threads), bool(active_set))
+        pool = self.__dict__.setdefault("_pool", {}).get(key)
+        if pool:
+            try:
+                tabs, recs = pool.pop()
+            except IndexError:      # (another thread took it)
+                tabs = None
+            if tabs is not None:
+                self._reset(tabs, active_set)
+                return key, tabs, recs
+        sysm = self.system
+        n_p = sysm.n_p
+        lin = make_lin_work(plan, threads=threads)
+        work = S.make_work(sysm, n_fun_vals)
+        work.dVJ[:] = self.dVJ      # storage derivatives until the first iteration matrix
+        hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
+                      Vh=np.zeros((S.N_HIST - 1, n_p)), Bh=np.zeros((S.N_HIST - 1, sysm.n_bnd)))
+        tabs = (lin, work, hist, self.monitor(), self.active(active_set))
+        return key, tabs, None
+
+    def _reset(self, tabs, active_set):
+        lin, work, hist, mon, act = tabs
+        for t in (lin, work, hist):
+            for a in t:
+                a.fill(0)
+        work.dVJ[:] = self.dVJ
+        for k, v in self.mon._asdict().items():
+            if k not in _MON_SHARED:
+                np.copyto(getattr(mon, k), v)
+        for a, b in zip(act, self._empty if active_set else self._full):
+            np.copyto(a, b)
+
+    def give_back(self, key, tabs, recs):
+        """Keep a finished run's tables (and records) for the next run."""
+        pool = self.__dict__.setdefault("_pool", {}).setdefault(key, [])
+        if len(pool) < self._POOL_SIZE:
+            pool.append((tabs, recs))
 
 
 class Stepper:
@@ -268,25 +321,22 @@ class Stepper:
         if "plan" not in sysm.memo:
             sysm.memo["plan"] = make_plan_for(sysm)
         self.plan = sysm.memo["plan"]
-        self.lin = make_lin_work(self.plan, threads=self.options.threads)
         if "stepper" not in sysm.memo:
             sysm.memo["stepper"] = _StepperTemplate(sysm)
-        tpl = sysm.memo["stepper"]
+        tpl = self._tpl = sysm.memo["stepper"]
         self._funs = tpl.funs
         self._found: dict = {b: set() for b, _ in self._funs}   # located jumps
-        self.work = S.make_work(sysm, sysm.n_bnd)
-        # storage derivatives until the first iteration matrix: those of the open law
-        self.work.dVJ[:] = tpl.dVJ
+        # work tables (fresh, or kept from a finished run of this system and reset)
+        self._pool_key, tabs, self._kept_recs = tpl.tables(
+            self.plan, self.options.threads, self.options.active_set, sysm.n_bnd)
+        self.lin, self.work, self.hist, self.mon, self.act = tabs
         self._sched_parts = tpl.sched_parts
         self._bps0 = tpl.bps
         self._bk_ok = tpl.bk_ok
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
-        self.hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
-                           Vh=np.zeros((S.N_HIST - 1, n_p)), Bh=np.zeros((S.N_HIST - 1, nb)))
         self.out = S.make_out(np.asarray(out_times, float), n_p, nc, nb)
         n_ch = len(sysm.channels)
-        self.mon = tpl.monitor()
         o = self.options
         first = o.first_step if o.first_step is not None else \
             (1e-6 * t_end if math.isfinite(t_end) and t_end > 0 else 1e-9)
@@ -325,7 +375,6 @@ class Stepper:
         if o.booking == "storage" and self.sched.bk_ok.any() and not len(self.system.clusters):
             io[IO.STORE_BOOK] = 1
         self.fo, self.io = fo, io
-        self.act = tpl.active(o.active_set)
         self.st = np.zeros(len(ST))
         self.ist = np.zeros(len(IST), np.int64)
         self.cnt = np.zeros(len(CNT), np.int64)
@@ -349,7 +398,14 @@ class Stepper:
             bps = np.array(sorted(bps), dtype=float)
             jump = np.array([self._jumps_at(t) for t in bps], dtype=np.bool_)
         else:                       # the system's own breakpoints (kept per system)
-            bps, jump = self._bps0
+            tpl = self._tpl
+            if tpl.sched0 is None:
+                bps, jump = self._bps0
+                tpl.sched0 = S.Sched(offs=offs, times=times, left=left, right=right,
+                                     is_fun=is_fun, n_dir=len(sysm.dirichlet), bps=bps,
+                                     bp_jump=jump, bk_ok=self._bk_ok)
+            self.sched = tpl.sched0
+            return
         self.sched = S.Sched(offs=offs, times=times, left=left, right=right, is_fun=is_fun,
                              n_dir=len(sysm.dirichlet), bps=bps, bp_jump=jump,
                              bk_ok=self._bk_ok)
@@ -477,7 +533,8 @@ class Stepper:
         W = self.work
         W.P[:] = self.pressures_ext(y0, t0)
         W.q[:] = sysm.bc_flows(t0)
-        assemble(kern_record(sysm), W.P, W.q, False, W.F, W.dF, W.V, W.dV, W.bflux, W.cu, W.cG, W.cJ)
+        call_kept(sysm.memo, assemble, kern_record(sysm), W.P, W.q, False, W.F, W.dF, W.V,
+                  W.dV, W.bflux, W.cu, W.cG, W.cJ)
         H.Vh[:] = W.V
         H.Bh[:] = 0.0
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
@@ -534,30 +591,38 @@ class Stepper:
                 self.out)
         kept = getattr(self, "_recs", None)
         if kept is None or any(a is not b for a, b in zip(kept[0], tabs)):
-            kept = self._recs = (tabs, tuple(record(t) for t in tabs))
+            # records made once and kept: the plan's and the unchanged schedule's on the
+            # system, the work tables' with the tables (``_StepperTemplate.tables``)
+            memo, tpl = self.system.memo, self._tpl
+            if "plan_record" not in memo:
+                memo["plan_record"] = record(self.plan)
+            if tpl.sched0_record is None and self.sched is tpl.sched0:
+                tpl.sched0_record = record(self.sched)
+            own = self._kept_recs
+            recs = (memo["plan_record"],
+                    own[0] if own else record(self.lin),
+                    tpl.sched0_record if self.sched is tpl.sched0 else record(self.sched),
+                    *(own[1:] if own else (record(t) for t in tabs[3:7])),
+                    record(self.out))
+            self._kept_recs = (recs[1], *recs[3:7])
+            kept = self._recs = (tabs, recs)
         return kept[1]
 
+    def give_back(self):
+        """Hand this run's work tables to the next run of the system (the stepper must
+        not be advanced again)."""
+        if getattr(self, "_kept_recs", None) is not None:
+            self._tpl.give_back(self._pool_key, (self.lin, self.work, self.hist, self.mon,
+                                                 self.act), self._kept_recs)
+        self._kept_recs = None
+        self.lin = self.work = self.hist = self.mon = self.act = None
+
     def _call(self, t_stop):
-        args = (kern_record(self.system), *self._records(), self.fo, self.io, self.st,
-                self.ist, self.cnt, float(t_stop))
-        memo = self.system.memo
-        key = ("advance", bool(self.options.threads))
-        ep = memo.get(key)
-        if ep is not None:
-            try:
-                return ep(*args)
-            except TypeError:               # (an argument of another type: dispatch)
-                memo.pop(key, None)
-        status = S.advance(*args)
-        # later calls on this system go straight to the compiled overload just used,
-        # without numba's per-call typing of the arguments (with the namedtuple tables:
-        # 46 us against 19 us per call, two calls per simulate). The argument types are
-        # fixed by the system (and the threads choice, which picks the linear-algebra
-        # work type), so the overload is looked up once.
-        cres = S.advance.overloads.get(tuple(S.advance.typeof_pyval(a) for a in args))
-        if cres is not None:
-            memo[key] = cres.entry_point
-        return status
+        # the argument types are fixed by the system and the threads choice (which
+        # picks the linear-algebra work type): one kept entry point for each
+        memo = self.system.memo.setdefault(("advance", bool(self.options.threads)), {})
+        return call_kept(memo, S.advance, kern_record(self.system), *self._records(),
+                         self.fo, self.io, self.st, self.ist, self.cnt, float(t_stop))
 
     def advance_to(self, t_stop: float, on_budget=None, on_outputs=None) -> int:
         """Advance to ``t_stop``; returns the final status code (``stepper.DONE`` = 0).
@@ -734,11 +799,11 @@ class _Snapshot:
             last.append(-1 if (kind == "channel" and v in system.sealed) else f1)
         self.first = np.array(first, dtype=np.int64)
         self.last = np.array(last, dtype=np.int64)
+        self._m0, self._m1 = self.first >= 0, self.last >= 0
+        self._f0, self._f1 = self.first[self._m0], self.last[self._m1]
         self.store_idx = np.concatenate(
             [np.arange(system.cell_offset[c], system.cell_offset[c + 1])
              for c, ch in enumerate(system.channels) if ch in stored] or [np.zeros(0, int)])
-        self.fq = np.zeros(system.n_faces)
-        self.A = np.zeros(system.n_cells)
         vals = system.valves
         self.v_cell = np.array([v["cell"] for v in vals], dtype=np.int64)
         self.v_ctrl = np.array([v["ctrl"] for v in vals], dtype=np.int64)
@@ -756,11 +821,11 @@ class _Snapshot:
         n = P.shape[0]
         A = np.zeros((n, s.n_cells))
         fq = np.zeros((n, s.n_faces))
-        snapshot_rows(kern_record(s), P, A, fq)
+        call_kept(s.memo, snapshot_rows, kern_record(s), P, A, fq)
         q = np.zeros((n, self.first.size, 2))
-        m0, m1 = self.first >= 0, self.last >= 0
-        q[:, m0, 0] = fq[:, self.first[m0]]
-        q[:, m1, 1] = fq[:, self.last[m1]]
+        m0, m1 = self._m0, self._m1
+        q[:, m0, 0] = fq[:, self._f0]
+        q[:, m1, 1] = fq[:, self._f1]
         valves = np.stack([P[:, self.v_cell], A[:, self.v_cell], P[:, self.v_ctrl]], axis=2) \
             if self.v_cell.size else np.zeros((n, 0, 3))
         return (P[:, self.store_idx], A[:, self.store_idx], P[:, self.slots], q, valves)
@@ -776,8 +841,19 @@ def run_pressure_scale(system: System, t_end: float, y0, given=None) -> float:
     Returns 0 when nothing drives the network."""
     if given is not None:
         return float(given)
+    y_max = float(np.max(np.abs(y0), initial=0.0))
+    kept = system.memo.setdefault("pressure_scale", {})   # (a system's schedules are fixed)
+    if t_end not in kept:
+        if len(kept) >= 8:
+            kept.clear()
+        kept[t_end] = _boundary_pressure_scale(system, t_end)
+    return max(y_max, kept[t_end])
+
+
+def _boundary_pressure_scale(system: System, t_end: float) -> float:
+    """The boundary part of :func:`run_pressure_scale` (0 when nothing drives)."""
     net = system.network
-    vals = [float(np.max(np.abs(y0), initial=0.0))]
+    vals = [0.0]
     g = net.graph
     for n in system.dirichlet:
         if g.degree(n) == 0:
@@ -917,7 +993,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     system = discretise(net, cells)
     y0 = initial_state(system, initial, cells=cells)
     stored = _stored_channels(system, fields)
-    targets, beams = _targets(system, np.union1d(save, fine), t_end, beam_samples)
+    targets, beams = _targets(system, np.union1d(save, fine) if fine.size else save, t_end,
+                              beam_samples)
     p_scale = run_pressure_scale(system, t_end, y0, pressure_scale)
     stp = Stepper(system, opts, p_scale if p_scale > 0 else 1.0, t_end, out_times=targets[1:])
     t_wall0 = _time.perf_counter()
@@ -931,7 +1008,10 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     meta = result_meta(system, stored, float(stp.fo[FO.P_WET]))
     if beams is not None:
         meta["beams"] = beams.meta()
-    snap = _Snapshot(system, stored)
+    snaps = system.memo.setdefault("snapshot", {})      # (read-only: kept per system)
+    snap = snaps.get(tuple(stored))
+    if snap is None:
+        snap = snaps[tuple(stored)] = _Snapshot(system, stored)
     rec = Recorder(meta, path=out, store_fields=bool(stored), scene_text=scene_text)
 
     recording = _Recording(system, stp, rec, snap, beams, save, fine, t_end)
@@ -952,6 +1032,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
             _record_reached(stp, rec, record)
             res = _finish(stp, rec, "failed", t_wall0)
             raise _solver_error(stp, status, res) from None
+        res = _finish(stp, rec, status_text, t_wall0)
     except KeyboardInterrupt as exc:
         try:
             stp._drain_outputs(on_outputs)      # saves already interpolated, not yet kept
@@ -968,7 +1049,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         raise
     finally:
         watch.close()
-    res = _finish(stp, rec, status_text, t_wall0)
+        stp.give_back()         # (everything kept is copied out of its tables by now)
     if beams is not None:
         from .beam import check_deflection_range
 
@@ -980,10 +1061,32 @@ _DEFAULT_OPTIONS = Options().check()
 _OPTION_NAMES = frozenset(f.name for f in _dc_fields(Options))
 
 
+#: checked options of recent runs without an explicit Options, keyed on their settings
+_OPTIONS_SEEN: dict = {}
+
+
 def _options(options, run, overrides) -> Options:
     """Options from an explicit :class:`Options`, the run settings and keywords."""
     if options is None and not overrides and not (run.keys() & _OPTION_NAMES):
         return _DEFAULT_OPTIONS
+    if options is None:
+        # (the types too: 0 == False and 1 == 1.0 == True, but only a bool is a switch)
+        key = tuple(sorted((k, type(v).__name__, v) for k, v in run.items()
+                           if k in _OPTION_NAMES)) + \
+            tuple(sorted((k, type(v).__name__, v) for k, v in overrides.items()))
+        try:
+            return _OPTIONS_SEEN[key]
+        except TypeError:          # (an unhashable value: no cache)
+            return _make_options(options, run, overrides)
+        except KeyError:
+            if len(_OPTIONS_SEEN) >= 64:
+                _OPTIONS_SEEN.clear()
+            opts = _OPTIONS_SEEN[key] = _make_options(options, run, overrides)
+            return opts
+    return _make_options(options, run, overrides)
+
+
+def _make_options(options, run, overrides) -> Options:
     base = options or _DEFAULT_OPTIONS
     kw = {f.name: getattr(base, f.name) for f in _dc_fields(Options)}
     # every run setting that is an option (a scene's jacobian, first_step, ...: with
@@ -1111,20 +1214,21 @@ class _Recording:
             self.saver = EventSaver(stp, self.record_rows, save, fine,
                                     EVENT_WINDOW * t_end / max(save.size - 1, 1),
                                     MAX_EXTRA * save.size)
-        self.save_arr = np.unique(np.asarray(save, float))
+        self.save_arr = save            # (sorted, unique: _save_grid)
 
     def record_rows(self, T, Y, V, B, series, from_left=True):
         # a state saved at a jump is the one just before it: boundary values from the
         # left (the start is the consistent state after its jump: from the right)
         rec, system = self.rec, self.system
-        new = T > (rec.t[-1] if rec.t else -math.inf)     # a batch delivered again
-        if not np.any(new):
-            return
-        T, Y, V, B = T[new], Y[new], V[new], B[new]
+        if rec.t and T[0] <= rec.t[-1]:                 # a batch delivered again
+            new = T > rec.t[-1]
+            if not np.any(new):
+                return
+            T, Y, V, B = T[new], Y[new], V[new], B[new]
+            series = {k: v[new] for k, v in series.items()}
         P = np.concatenate([Y[:, :system.n_p], system.bc_pressures_at(T, from_left)], axis=1)
         p, a, nodep, q, valves = self.snap.rows(P)
-        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves,
-                   {k: v[new] for k, v in series.items()})
+        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves, series)
 
     def record(self, t, y, V, B, from_left=True):
         # a state that is not an interpolated output (the start, the reached state):
@@ -1188,7 +1292,7 @@ def _volume_defect(stp: Stepper) -> float:
     last reached state (the Newton tolerance's trace)."""
     sysm = stp.system
     A = np.zeros(sysm.n_cells)
-    cell_areas(kern_record(sysm), stp.pressures_ext(stp.y, stp.t), A)
+    call_kept(sysm.memo, cell_areas, kern_record(sysm), stp.pressures_ext(stp.y, stp.t), A)
     V = A * sysm.w
     Vb = stp.volumes[:sysm.n_cells]          # (chambers hold V = C p exactly)
     scale = max(float(np.abs(Vb).sum()), 1e-300)

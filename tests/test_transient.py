@@ -1,11 +1,14 @@
 """Transient runs: mass balance, approach to steady state, bounds, schedules, results."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import peelnet as pn
+
+NETWORKS = Path(__file__).resolve().parent.parent / "networks"
 from peelnet import stepper as S
 from peelnet.discretise import discretise
 from peelnet.errors import NetworkError, PeelnetError, SolverError
@@ -400,16 +403,45 @@ def test_repeated_runs_call_the_compiled_overload_directly():
     net.add_junction("end")
     net.add_channel("c", "in", "end", length=20e-3, radius=0.25e-3, compliance=2.11e-12)
     first = pn.simulate(net, 0.05, cells=16)
-    memo = discretise(net, 16).memo
-    ep = memo[("advance", False)]
+    kept = discretise(net, 16).memo[("advance", False)]
+    ep = kept[S.advance]
     assert ep is not S.advance
     again = pn.simulate(net, 0.05, cells=16)
-    memo[("advance", False)] = S.advance                 # the dispatcher itself
+    kept[S.advance] = S.advance                 # the dispatcher itself
     ref = pn.simulate(net, 0.05, cells=16)
     for r in (first, again):
         np.testing.assert_array_equal(r.pressure("c"), ref.pressure("c"))
         assert r.stats["steps"] == ref.stats["steps"]
-    memo[("advance", False)] = lambda *a: (_ for _ in ()).throw(TypeError("other types"))
+    kept[S.advance] = lambda *a: (_ for _ in ()).throw(TypeError("other types"))
     fallback = pn.simulate(net, 0.05, cells=16)
     np.testing.assert_array_equal(fallback.pressure("c"), ref.pressure("c"))
-    assert memo[("advance", False)] is not S.advance
+    assert kept[S.advance] is not S.advance
+
+
+def test_kept_work_tables_start_every_run_afresh():
+    """A run's work tables are kept for the next run of the same system and reset:
+    after a run stopped half way, a run on the full active set and a run with
+    threads, a run gives the very numbers of the first (valves, fronts and events
+    included: the monitor's state is reset too), and two live steppers of one system
+    never share tables."""
+    from peelnet.discretise import discretise
+    from peelnet.transient import Stepper, _DEFAULT_OPTIONS
+
+    sc = pn.load_scene(NETWORKS / "valve_cascade.toml")
+    kw = dict(cells=16, t_end=sc.simulate_kwargs()["t_end"])
+    first = pn.simulate(sc.network, **kw)
+    assert len(first.events.where("valve_closed"))    # (the case exercises the valves)
+    pn.simulate(sc.network, **dict(kw, max_steps=7))  # left half way
+    pn.simulate(sc.network, **kw, active_set=False)
+    pn.simulate(sc.network, **kw, threads=True)
+    for _ in range(2):
+        again = pn.simulate(sc.network, **kw)
+        assert again.stats["steps"] == first.stats["steps"]
+        np.testing.assert_array_equal(again.node_p, first.node_p)
+        np.testing.assert_array_equal(again.p_cells, first.p_cells)
+        assert list(again.events) == list(first.events)
+    sysm = discretise(sc.network, 16)
+    a = Stepper(sysm, _DEFAULT_OPTIONS, 30e3, 1.0)
+    b = Stepper(sysm, _DEFAULT_OPTIONS, 30e3, 1.0)
+    assert all(x is not y for x, y in zip((a.work, a.hist, a.mon, a.act, a.lin),
+                                          (b.work, b.hist, b.mon, b.act, b.lin)))

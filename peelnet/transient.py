@@ -252,6 +252,10 @@ class _StepperTemplate:
     # simulate when it ends and reset for the next run of the same system, instead of
     # being made afresh (~0.15 ms of a 1 ms fixed cost per call, benchmarks/sundials_wp.py).
     _POOL_SIZE = 2
+    #: tables larger than this are not kept (making them is then a negligible part of a
+    #: run, and a kept set would hold its memory for as long as the network keeps the
+    #: system: ~150 MB at 10^4 channels x 32 cells)
+    _KEEP_BYTES = 16 * 2 ** 20
 
     def tables(self, plan, threads: bool, active_set: bool, n_fun_vals: int):
         """``(key, tables, records)`` for one run: ``tables = (lin, work, hist, mon,
@@ -289,7 +293,10 @@ class _StepperTemplate:
             np.copyto(a, b)
 
     def give_back(self, key, tabs, recs):
-        """Keep a finished run's tables (and records) for the next run."""
+        """Keep a finished run's tables (and records) for the next run, unless they are
+        large."""
+        if sum(a.nbytes for t in tabs for a in t) > self._KEEP_BYTES:
+            return
         pool = self.__dict__.setdefault("_pool", {}).setdefault(key, [])
         if len(pool) < self._POOL_SIZE:
             pool.append((tabs, recs))

@@ -418,6 +418,25 @@ def test_repeated_runs_call_the_compiled_overload_directly():
     assert kept[S.advance] is not S.advance
 
 
+def test_large_work_tables_are_not_kept(monkeypatch):
+    """Only small systems keep a finished run's tables (there they are a large part of a
+    short run's cost); a large set is freed with its run."""
+    from peelnet.discretise import discretise
+    from peelnet.transient import _StepperTemplate
+
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=20e-3, radius=0.25e-3, compliance=2.11e-12)
+    pn.simulate(net, 0.01, cells=16)
+    tpl = discretise(net, 16).memo["stepper"]
+    assert sum(len(v) for v in tpl._pool.values()) == 1
+    tpl._pool.clear()
+    monkeypatch.setattr(_StepperTemplate, "_KEEP_BYTES", 1000)
+    pn.simulate(net, 0.01, cells=16)
+    assert not any(tpl._pool.values())
+
+
 def test_kept_work_tables_start_every_run_afresh():
     """A run's work tables are kept for the next run of the same system and reset:
     after a run stopped half way, a run on the full active set and a run with

@@ -1153,13 +1153,18 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
         crate = st[ST.CRATE]
     nold = 0.0
     y = Wk.y
+    # (the work arrays as locals: a record field read inside a loop is reloaded at
+    # every element, and every read passed to a call takes and drops a reference)
+    wP, wR, wdx, winc, wq, wV, wJd = Wk.P, Wk.R, Wk.dx, Wk.inc, Wk.q, Wk.V, Wk.Jd
+    Vhist, bflux, cG, cJ, dVJ, dVcJ = Wk.Vhist, Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ
     flush = fo[FO.FLUSH]
+    nc = K.n_cells
     for it in range(maxit):
         for i in range(n_p):
-            Wk.P[i] = y[i]
+            wP[i] = y[i]
         want = fresh and (it == 0 or reinit)
-        assemble_step(K, A, Wk.P, Wk.q, want, hc, hn, Wk.Vhist, Wk.R, Wk.Jd, Wk.V, Wk.bflux,
-                      Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+        assemble_step(K, A, wP, wq, want, hc, hn, Vhist, wR, wJd, wV, bflux,
+                      cG, cJ, dVJ, dVcJ)
         cnt[CNT.NRES] += 1
         if want:
             cnt[CNT.NJAC] += 1
@@ -1169,42 +1174,42 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             st[ST.JAC_HB] = hc
             ist[IST.JAC_VER] = ist[IST.ACT_VER]
             ist[IST.JAC_STEP] = cnt[CNT.STEPS]
-            if factor(LP, LW, Wk.Jd, A, hn) != 0:
+            if factor(LP, LW, wJd, A, hn) != 0:
                 ist[IST.JAC_VALID] = 0
                 ist[IST.FAIL_WHERE] = 1
                 return 1
         s = -1.0
         if not reinit and st[ST.JAC_HB] != hc:
             s = -2.0 / (1.0 + hc / st[ST.JAC_HB])
-        for i in range(Wk.R.size):             # (with the clusters' net residuals)
-            Wk.R[i] *= s
-        solve_nodes(LP, LW, Wk.Jd, Wk.R, Wk.dx, A)
-        _kirchhoff_update(K, LP, A, y, Wk.dx)   # before the cells follow the nodes
-        back_substitute(LP, LW, Wk.dx, A)
+        for i in range(wR.size):             # (with the clusters' net residuals)
+            wR[i] *= s
+        solve_nodes(LP, LW, wJd, wR, wdx, A)
+        _kirchhoff_update(K, LP, A, y, wdx)   # before the cells follow the nodes
+        back_substitute(LP, LW, wdx, A)
         for i in range(n_p):
-            Wk.inc[i] = Wk.dx[i] if i >= K.n_cells else 0.0
-        _storage_update(K, A, Wk, y, Wk.dx, n_p)
-        for i in range(Wk.R.size):
-            Wk.R[i] /= s                        # R as evaluated (booking needs it)
+            winc[i] = wdx[i] if i >= nc else 0.0
+        _storage_update(K, A, Wk, y, wdx, n_p)
+        for i in range(wR.size):
+            wR[i] /= s                        # R as evaluated (booking needs it)
         cnt[CNT.NEWTON] += 1
         for i in range(n_p):
-            yi = y[i] + Wk.dx[i]
+            yi = y[i] + wdx[i]
             if abs(yi) < flush:
-                Wk.dx[i] = -y[i]         # (y - dx stays the previous iterate)
+                wdx[i] = -y[i]         # (y - dx stays the previous iterate)
                 yi = 0.0
             y[i] = yi
         _clip_nodes(K, LP, A, Wk, y, n_p)
         if LP.cl_root.size:
             _cluster_roots(K, LP, A, Wk, y, n_p)
-        nd = _wrms(Wk.inc, Wk.scale, n_p)   # cells in volume, nodes in pressure
+        nd = _wrms(winc, Wk.scale, n_p)   # cells in volume, nodes in pressure
         st[ST.LAST_DX] = nd
         if io[IO.DEBUG] == 1:
             w = 0
             for i in range(n_p):
-                if abs(Wk.inc[i] / Wk.scale[i]) > abs(Wk.inc[w] / Wk.scale[w]):
+                if abs(winc[i] / Wk.scale[i]) > abs(winc[w] / Wk.scale[w]):
                     w = i
-            print("newton", it, "hc", hc, "nd", nd, "worst", w, "y", y[w], "dx", Wk.dx[w],
-                  "inc/scale", Wk.inc[w] / Wk.scale[w], "R", Wk.R[w], "fresh", fresh)
+            print("newton", it, "hc", hc, "nd", nd, "worst", w, "y", y[w], "dx", wdx[w],
+                  "inc/scale", winc[w] / Wk.scale[w], "R", wR[w], "fresh", fresh)
         if not np.isfinite(nd):
             ist[IST.JAC_VALID] = 0
             ist[IST.FAIL_WHERE] = 2
@@ -1230,9 +1235,9 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
                 nold = nd
                 continue
             for i in range(n_p):
-                Wk.P[i] = y[i]
-            assemble_step(K, A, Wk.P, Wk.q, False, hc, hn, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
-                          Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+                wP[i] = y[i]
+            assemble_step(K, A, wP, wq, False, hc, hn, Vhist, wR, wJd, wV,
+                          bflux, cG, cJ, dVJ, dVcJ)
             cnt[CNT.NRES] += 1
             if reinit or _bookable(K, LP, A, Wk, n_p, True):
                 st[ST.CRATE] = crate
@@ -1242,9 +1247,9 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
                 # (a dry cell beside a junction, whose imbalance it takes): book from
                 # the iterate before, as the area law could hold those
                 for i in range(n_p):
-                    Wk.P[i] = y[i] - Wk.dx[i]
-                assemble_step(K, A, Wk.P, Wk.q, False, hc, hn, Wk.Vhist, Wk.R, Wk.Jd,
-                              Wk.V, Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
+                    wP[i] = y[i] - wdx[i]
+                assemble_step(K, A, wP, wq, False, hc, hn, Vhist, wR, wJd,
+                              wV, bflux, cG, cJ, dVJ, dVcJ)
                 cnt[CNT.NRES] += 1
                 st[ST.CRATE] = crate
                 return 0
@@ -1271,18 +1276,20 @@ def _set_scale(K, Wk, Y0, Vh0, atol, rtol, n_p, both):
     sliver (a weight of the open law's size would let a Newton defect book the cell
     onto its floor)."""
     nc = K.n_cells
+    cell_law, law_Ul, cell_w, law_pir2 = K.cell_law, K.law_Ul, K.cell_w, K.law_pir2
+    V, y, dVJ, scale = Wk.V, Wk.y, Wk.dVJ, Wk.scale      # (locals: see advance)
     for i in range(nc):
-        l = K.cell_law[i]
-        floor = K.law_Ul[l] * K.cell_w[i] * K.law_pir2[l]
+        l = cell_law[i]
+        floor = law_Ul[l] * cell_w[i] * law_pir2[l]
         v = abs(Vh0[i] - floor)
         if both:
-            v = max(v, abs(Wk.V[i] - floor))
-        Wk.scale[i] = atol * Wk.dVJ[i] + rtol * v
+            v = max(v, abs(V[i] - floor))
+        scale[i] = atol * dVJ[i] + rtol * v
     for i in range(nc, n_p):
         p = abs(Y0[i])
         if both:
-            p = max(p, abs(Wk.y[i]))
-        Wk.scale[i] = atol + rtol * p
+            p = max(p, abs(y[i]))
+        scale[i] = atol + rtol * p
 
 
 @jit
@@ -1813,6 +1820,15 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     n_p = K.n_p
     nc = K.n_cells
     Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    # the work arrays of the element loops as locals (a record field read inside a loop
+    # is reloaded at every element: a plain copy loop ran ~6x slower through the record)
+    wP, wy, wV, wF, werr = Wk.P, Wk.y, Wk.V, Wk.F, Wk.err
+    ypred, Vhist, wscale, bnew = Wk.ypred, Wk.Vhist, Wk.scale, Wk.bnew
+    # any leak-floor law (valves)? Without, the per-cell floor checks below are skipped
+    leaky = False
+    for l in range(K.law_Ul.size):
+        if K.law_Ul[l] > 0.0:
+            leaky = True
     xs = np.zeros(N_HIST + 1)
     cv = np.zeros(N_HIST + 1)
     lw = np.zeros(N_HIST + 1)
@@ -1821,7 +1837,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     ist[IST.CALL_STEPS] = 0
     while True:
         # -- outputs passed by the last step, then the re-initialisation after a jump ----
-        if _emit_outputs(K, S, Wk.P, Hi, O, st, ist, cnt, lw):
+        if _emit_outputs(K, S, wP, Hi, O, st, ist, cnt, lw):
             return OUT_FULL
         if ist[IST.NEED_REINIT] == 1:      # a jump: consistent state, then restart
             if _needs_bc(S, st, ist, st[ST.T], RIGHT):
@@ -1904,7 +1920,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             acc = v1
             for j in range(2, k + 1):
                 acc += cv[j] * (Vh[j - 1, i] - v1)
-            Wk.Vhist[i] = acc
+            Vhist[i] = acc
         # -- predictor: the polynomial through Y[0..k] at t_new -------------------------------
         if nh >= 2:
             for m in range(k + 1):
@@ -1917,22 +1933,22 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 acc = 0.0
                 for m in range(k + 1):
                     acc += lw[m] * Y[m, i]
-                Wk.ypred[i] = acc
+                ypred[i] = acc
             # weight of the Newton error in the local error estimate below
             cfe = 1.0 / (a0 * (t_new - Tn[k]))
         else:
             for i in range(n_p):
-                Wk.P[i] = Y[0, i]
+                wP[i] = Y[0, i]
             _ydot(K, LP, LW, Wk, cnt, n_p)
             for i in range(n_p):
-                Wk.ypred[i] = Y[0, i]
+                ypred[i] = Y[0, i]
             cfe = 0.5
         atol = st[ST.ATOL_EFF]
         rtol = fo[FO.RTOL]
         _set_scale(K, Wk, Y[0], Vh[0], atol, rtol, n_p, False)
         for i in range(n_p):
-            Wk.P[i] = Y[0, i]
-        ist[IST.ACTIVE_CELLS] = _set_active(K, A, Wk.P, io, ist)
+            wP[i] = Y[0, i]
+        ist[IST.ACTIVE_CELLS] = _set_active(K, A, wP, io, ist)
         # -- Newton (redone on a wider active set if the step reached its edge) ------------
         ist[IST.STORE_NOW] = io[IO.STORE_BOOK] if ist[IST.FLUX_LEFT] == 0 else 0
         fail = 0
@@ -1940,7 +1956,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             fail = _solve_step(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hb, n_p, cfe)
             if fail != 0 or io[IO.ACTIVE] == 0:
                 break
-            if not _breach(K, A, Wk.y, Wk.P, fo[FO.P_WET], io[IO.BUFFER], ist):
+            if not _breach(K, A, wy, wP, fo[FO.P_WET], io[IO.BUFFER], ist):
                 break
             cnt[CNT.NBREACH] += 1
             if attempt >= MAX_BREACH - 1:
@@ -1971,7 +1987,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 acc += cv[j] * (Bh[j - 1, b] - b1)
             # a flow inlet delivers exactly its prescribed rate; what its node's Newton
             # residual leaves unbalanced is booked into the network by _book
-            Wk.bnew[b] = acc + hb * (Wk.bflux[b] if b < S.n_dir else Wk.q[b - S.n_dir])
+            bnew[b] = acc + hb * (Wk.bflux[b] if b < S.n_dir else Wk.q[b - S.n_dir])
         booked = False
         if ist[IST.STORE_NOW] != 0:
             booked = _book_storage(K, S, A, Wk, hb, n_p) == 1
@@ -1979,12 +1995,12 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 # the boundary flows are too small to carry the defect (a region that
                 # keeps its fluid): book from the fluxes of the accepted state itself
                 for i in range(n_p):
-                    Wk.P[i] = Wk.y[i]
+                    wP[i] = wy[i]
                 assemble_step(K, A, Wk.P, Wk.q, False, hb, hb, Wk.Vhist, Wk.R, Wk.Jd, Wk.V,
                               Wk.bflux, Wk.cG, Wk.cJ, Wk.dVJ, Wk.dVcJ)
                 cnt[CNT.NRES] += 1
                 for b in range(S.n_dir):
-                    Wk.bnew[b] += hb * (Wk.bflux[b] - Wk.bq[b])
+                    bnew[b] += hb * (Wk.bflux[b] - Wk.bq[b])
         if not booked:
             _book(K, LP, A, Wk, st, n_p)
         # -- local error: cells on their volumes, nodes on pressure ---------------------
@@ -1995,38 +2011,38 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 acc = 0.0
                 for m in range(k + 1):
                     acc += lw[m] * Vh[m, i]
-                Wk.err[i] = cfe * (Wk.V[i] - acc)
+                werr[i] = cfe * (wV[i] - acc)
             for i in range(nc, n_p):
-                Wk.err[i] = cfe * (Wk.y[i] - Wk.ypred[i])
+                werr[i] = cfe * (wy[i] - ypred[i])
         else:
             # after a restart: against V' = F at the start of the step
             for i in range(nc):
-                Wk.err[i] = 0.5 * (Wk.V[i] - Vh[0, i] - h * Wk.F[i])
+                werr[i] = 0.5 * (wV[i] - Vh[0, i] - h * wF[i])
             for i in range(nc, n_p):
                 C = K.node_C[i - nc]
-                Wk.err[i] = 0.5 * (Wk.V[i] - Vh[0, i] - h * Wk.F[i]) / C if C > 0.0 else 0.0
+                werr[i] = 0.5 * (wV[i] - Vh[0, i] - h * wF[i]) / C if C > 0.0 else 0.0
         # a cell on a valve's leak floor whose storage is below what its faces pass
         # within the step is algebraic in effect: its sliver of
         # volume follows its neighbours' pressures at once. Like IDA's suppressalg, it
         # is left out of the error test (Newton still converges it; mass is booked).
-        for i in range(nc):
+        for i in range(nc if leaky else 0):
             l = K.cell_law[i]
             if K.law_Ul[l] > 0.0:
                 dv = Wk.dVJ[i]
                 if dv < Wk.Jd[K.cell_pos[i, 0]] - dv and \
-                        Wk.V[i] < K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
-                    Wk.err[i] = 0.0
+                        wV[i] < K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
+                    werr[i] = 0.0
         q = k
-        en = _wrms(Wk.err, Wk.scale, n_p)
+        en = _wrms(werr, wscale, n_p)
         st[ST.LAST_ERR] = en
         if io[IO.DEBUG] == 1:
             w = 0
             for i in range(n_p):
-                if abs(Wk.err[i] / Wk.scale[i]) > abs(Wk.err[w] / Wk.scale[w]):
+                if abs(werr[i] / wscale[i]) > abs(werr[w] / wscale[w]):
                     w = i
-            print("error", en, "h", h, "k", k, "worst", w, "err/scale", Wk.err[w] / Wk.scale[w],
-                  "y", Wk.y[w], "Y0", Y[0, w], "V", Wk.V[w] if w < nc else 0.0,
-                  "scale", Wk.scale[w], "t", st[ST.T])
+            print("error", en, "h", h, "k", k, "worst", w, "err/scale", werr[w] / wscale[w],
+                  "y", wy[w], "Y0", Y[0, w], "V", wV[w] if w < nc else 0.0,
+                  "scale", wscale[w], "t", st[ST.T])
         if not np.isfinite(en):
             return FAIL_NONFINITE
         if fo[FO.FIXED] > 0.0:
@@ -2076,22 +2092,22 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
                 Y[r, i] = Y[r - 1, i]
         Tn[0] = t_new
         for i in range(n_p):
-            Y[0, i] = Wk.y[i]
+            Y[0, i] = wy[i]
         for r in range(Vh.shape[0] - 1, 0, -1):
             for i in range(n_p):
                 Vh[r, i] = Vh[r - 1, i]
             for b in range(Bh.shape[1]):
                 Bh[r, b] = Bh[r - 1, b]
         for i in range(n_p):
-            Vh[0, i] = Wk.V[i]
+            Vh[0, i] = wV[i]
         for b in range(Bh.shape[1]):
-            Bh[0, b] = Wk.bnew[b]
+            Bh[0, b] = bnew[b]
         pm = st[ST.PMAX]
         for i in range(n_p):
-            if i < nc and K.law_Ul[K.cell_law[i]] > 0.0:
+            if leaky and i < nc and K.law_Ul[K.cell_law[i]] > 0.0:
                 continue    # a squeezed valve cell's pressure spikes, it sets no scale
-            if abs(Wk.y[i]) > pm:
-                pm = abs(Wk.y[i])
+            if abs(wy[i]) > pm:
+                pm = abs(wy[i])
         st[ST.PMAX] = pm
         if io[IO.ATOL_AUTO] != 0:
             # the default atol follows the pressure scale of the run so far
@@ -2115,5 +2131,5 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         st[ST.H] = hn
         if io[IO.N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
-                Wk.P[i] = Y[0, i]
-            _monitor(K, Mo, Wk.P, Wk.V, fo, io, Tn[1], t_new, ist)
+                wP[i] = Y[0, i]
+            _monitor(K, Mo, wP, wV, fo, io, Tn[1], t_new, ist)

@@ -15,6 +15,7 @@ compiles everything afresh (a change to the pure-Python modules does not).
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -23,14 +24,21 @@ from numba.core import types as _types
 __all__ = ["jit", "cache_dir", "record", "Record", "call_kept"]
 
 
+#: what marks a module that defines compiled code (a decorator or a jit call)
+_DEFINES_COMPILED = re.compile(r"@(?:_?overload|numba\.\w+|jit)\b|\bn?jit\(")
+
+
 def _compiled_sources(here: Path) -> list:
-    """The modules whose code is compiled (they import this one or numba) and the
-    constant tables they read: only a change to these can make cached code stale."""
+    """The modules that define compiled code and the constant tables they read: only a
+    change to these can make cached code stale. A module that only calls compiled
+    functions or makes records (``transient``) is left out, so editing it does not
+    recompile everything."""
     out = []
     for p in sorted(here.rglob("*.py")):
         text = p.read_text()
-        if p.name in ("_jit.py", "_gapcoef.py") or "._jit import" in text or \
-                "import numba" in text:
+        if p.name in ("_jit.py", "_gapcoef.py") or (
+                ("._jit import" in text or "import numba" in text)
+                and _DEFINES_COMPILED.search(text)):
             out.append(p)
     return out
 

@@ -410,6 +410,33 @@ def test_numba_cache_dir_keeps_the_source_hash(tmp_path):
     assert path.endswith(f"{__version__}-{_source_hash()}")
 
 
+def test_every_module_with_compiled_code_is_in_the_cache_key():
+    """The cache folder's hash covers every module that defines a compiled function (a
+    stale inlined kernel would otherwise run), and leaves out those that only call them."""
+    import importlib
+    import pkgutil
+    from pathlib import Path
+
+    import numba
+
+    import peelnet
+    from peelnet._jit import _compiled_sources
+
+    here = Path(peelnet.__file__).resolve().parent
+    hashed = {p.resolve() for p in _compiled_sources(here)}
+    defining = set()
+    for m in pkgutil.walk_packages(peelnet.__path__, "peelnet."):
+        if m.name.endswith("__main__"):
+            continue
+        mod = importlib.import_module(m.name)
+        for obj in vars(mod).values():
+            disp = obj if isinstance(obj, numba.core.dispatcher.Dispatcher) else None
+            if disp is not None and disp.py_func.__module__ == m.name:
+                defining.add(Path(mod.__file__).resolve())
+    assert defining and defining <= hashed
+    assert here / "transient.py" not in hashed       # (calls compiled code only)
+
+
 def test_unit_registry_is_created_once_across_threads(monkeypatch):
     from peelnet import units
 

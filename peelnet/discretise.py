@@ -512,7 +512,10 @@ def discretise(net, cells=64) -> System:
 
     A network run again with the same content and cells gets the same (immutable)
     :class:`System` back: the last few are kept on the network, keyed on a fingerprint
-    of everything they depend on (so an edit of ``net.graph`` itself is seen too).
+    of everything they depend on (so an edit of ``net.graph`` itself is seen too). A
+    kept system of at most ~16 MB of work tables also keeps those of its last finished
+    run, reset for the next (:mod:`peelnet.transient`: a repeated short run then skips
+    making them).
     """
     key = fingerprint(net, cells)
     cache = net.__dict__.setdefault("_systems", [])

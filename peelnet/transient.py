@@ -254,7 +254,7 @@ class _StepperTemplate:
     _POOL_SIZE = 2
     #: tables larger than this are not kept (making them is then a negligible part of a
     #: run, and a kept set would hold its memory for as long as the network keeps the
-    #: system: ~150 MB at 10^4 channels x 32 cells)
+    #: system: 12.5 MB measured for a 10^3-channel ladder at 32 cells, ~125 MB at 10^4)
     _KEEP_BYTES = 16 * 2 ** 20
 
     def tables(self, plan, threads: bool, active_set: bool, n_fun_vals: int):

@@ -15,6 +15,26 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
+#: the step-economics single channel (issue 13): L, r, a, mu, p0, contact gap (SI)
+CHANNEL = dict(L=50e-3, r=0.25e-3, a=2.11e-12, mu=1e-3, p0=30e3, contact_gap=1e-13)
+
+
+def channel_case():
+    """``(network, t_end)`` of the dry full-law single channel of ``sundials_wp.py``,
+    ``compare_commits.py`` and ``perf_profile.py`` (:data:`CHANNEL`, a sealed end), with
+    ``t_end`` the time the exact front reaches 0.8 L. Public API only, so a child process
+    timing an old commit can build it too."""
+    import peelnet as pn
+    from peelnet.reference import Similarity
+
+    c = CHANNEL
+    t_end = float((0.8 * c["L"] / Similarity(c["p0"], c["r"], c["a"], c["mu"]).eta_f) ** 2)
+    net = pn.Network(viscosity=c["mu"], contact_gap=c["contact_gap"])
+    net.add_inlet("in", pressure=c["p0"])
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=c["L"], radius=c["r"], compliance=c["a"])
+    return net, t_end
+
 
 def median_time(fn, repeat=5, min_time=0.0):
     """Median wall time of ``fn()`` over ``repeat`` calls (and its last return value)."""

@@ -42,13 +42,9 @@ import numpy as np
 import peelnet as pn
 case, inner, root = sys.argv[2], int(sys.argv[3]), sys.argv[4]
 if case in ("channel", "small"):
-    from peelnet.reference import Similarity
-    L, R, A, MU, P0 = 50e-3, 0.25e-3, 2.11e-12, 1e-3, 30e3
-    t_end = float((0.8 * L / Similarity(P0, R, A, MU).eta_f) ** 2)
-    net = pn.Network(viscosity=MU, contact_gap=1e-13)
-    net.add_inlet("in", pressure=P0)
-    net.add_junction("end")
-    net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
+    sys.path.append(sys.argv[5])       # this checkout's benchmarks/ (after the tree)
+    from _common import channel_case
+    net, t_end = channel_case()
     n, rtol = (64, 1e-4) if case == "channel" else (24, 1e-3)
     go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[t_end])
 elif case == "array":
@@ -81,7 +77,7 @@ def worktree(rev, where):
 def child(tree, case, inner):
     env = dict(os.environ, PYTHONPATH=str(tree))
     out = subprocess.check_output([sys.executable, "-c", CHILD, str(tree), case, str(inner),
-                                   str(tree)], env=env, text=True)
+                                   str(tree), str(ROOT / "benchmarks")], env=env, text=True)
     return json.loads(out.strip().splitlines()[-1])
 
 

@@ -7,7 +7,8 @@ is compiled in that process and its LLVM module (with every callee linked in) is
 the child writes the start address of each compiled function
 (``library.get_pointer_to_function``), and the samples' instruction pointers are attributed
 to the nearest function start below them. Only samples from the timed loop are counted
-(the last ``--seconds`` of the run). Functions inlined into another count as that one.
+(perf stamps them with the monotonic clock the child reads around the loop). Functions
+inlined into another count as that one.
 
     python benchmarks/perf_profile.py [--cells 24] [--rtol 1e-3] [--calls 30000]
 
@@ -34,14 +35,10 @@ CHILD = r'''
 import gc, json, sys, time
 import peelnet as pn
 from numba.core.registry import CPUDispatcher
-from peelnet.reference import Similarity
 n, rtol, calls, out = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-L, R, A, MU, P0 = 50e-3, 0.25e-3, 2.11e-12, 1e-3, 30e3
-t_end = float((0.8 * L / Similarity(P0, R, A, MU).eta_f) ** 2)
-net = pn.Network(viscosity=MU, contact_gap=1e-13)
-net.add_inlet("in", pressure=P0)
-net.add_junction("end")
-net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
+sys.path.append(sys.argv[5])
+from _common import channel_case
+net, t_end = channel_case()
 go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[t_end])
 go()
 addrs = set()
@@ -57,11 +54,12 @@ for obj in gc.get_objects():
                         a = 0
                     if a:
                         addrs.add((a, f.name))
-t0 = time.perf_counter()
+t0 = time.clock_gettime(time.CLOCK_MONOTONIC)     # (perf's sample clock, see -k)
 for _ in range(calls):
     go()
-wall = (time.perf_counter() - t0) / calls
-json.dump(dict(addrs=sorted(addrs), per_call_s=wall, loop_s=wall * calls), open(out, "w"))
+t1 = time.clock_gettime(time.CLOCK_MONOTONIC)
+json.dump(dict(addrs=sorted(addrs), per_call_s=(t1 - t0) / calls, loop=[t0, t1]),
+          open(out, "w"))
 '''
 
 
@@ -90,9 +88,10 @@ def main(argv=None):
         data = Path(tmp) / "perf.data"
         env = dict(__import__("os").environ, NUMBA_CACHE_DIR=str(Path(tmp) / "cache"),
                    PYTHONPATH=str(HERE.parent))
-        subprocess.run(["perf", "record", "-q", "-F", "2000", "-o", str(data), "--",
+        subprocess.run(["perf", "record", "-q", "-k", "CLOCK_MONOTONIC", "-F", "2000", "-o",
+                        str(data), "--",
                         sys.executable, "-c", CHILD, str(args.cells), str(args.rtol),
-                        str(args.calls), str(info)], env=env, check=True)
+                        str(args.calls), str(info), str(HERE)], env=env, check=True)
         child = json.loads(info.read_text())
         script = subprocess.run(["perf", "script", "-i", str(data), "-F", "time,ip,sym,dso"],
                                 capture_output=True, text=True, check=True).stdout
@@ -103,11 +102,11 @@ def main(argv=None):
         p = line.split()
         if len(p) >= 2:
             recs.append((float(p[0].rstrip(":")), int(p[1], 16), " ".join(p[2:])))
-    cut = recs[-1][0] - child["loop_s"]          # the timed loop only
+    t0, t1 = child["loop"]                       # the timed loop only
     where = collections.Counter()
     total = 0
     for t, ip, rest in recs:
-        if t < cut:
+        if not t0 <= t <= t1:
             continue
         total += 1
         if "unknown" in rest or not rest.strip():

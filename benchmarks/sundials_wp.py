@@ -95,9 +95,9 @@ T_IMPORT = time.perf_counter() - T_IMPORT0
 import peelnet as pn  # noqa: E402
 from peelnet.reference import Similarity  # noqa: E402
 
-from _common import RESULTS, footer, time_at_error, write  # noqa: E402
+from _common import CHANNEL, RESULTS, channel_case, footer, time_at_error, write  # noqa: E402
 
-L, R, A, MU, P0, CONTACT = 50e-3, 0.25e-3, 2.11e-12, 1e-3, 30e3, 1e-13
+L, R, A, MU, P0, CONTACT = (CHANNEL[k] for k in ("L", "r", "a", "mu", "p0", "contact_gap"))
 T_CHECK = np.array([0.1, 0.15, 0.2, 0.3, 0.5])
 T_ARRAY = 0.5
 PEELNET = ("peelnet (default saves)", "peelnet (final state)")
@@ -124,11 +124,7 @@ class ChannelCase:
                      (P0 * self.ref.front(self.t_end)))
 
     def network(self):
-        net = pn.Network(viscosity=MU, contact_gap=CONTACT)
-        net.add_inlet("in", pressure=P0)
-        net.add_junction("end")
-        net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
-        return net
+        return channel_case()[0]
 
     def runners(self, lsoda, quick=False):
         t_end = self.t_end

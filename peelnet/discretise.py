@@ -471,6 +471,12 @@ def _manifold_drains(face_L, face_R, face_law, n_cells, n_p, face_bL, face_bR):
 def _freeze(x):
     """A hashable, comparable image of network attributes (dicts, lists, arrays,
     schedules and numbers)."""
+    t = type(x)
+    if t is str or t is float or t is int or x is None or t is bool:
+        return x                 # (most attributes: the cheap test first)
+    if t is dict:
+        return tuple(sorted((k if type(k) is str else str(k), _freeze(v))
+                            for k, v in x.items()))
     if isinstance(x, dict):
         return tuple(sorted((str(k), _freeze(v)) for k, v in x.items()))
     if isinstance(x, (list, tuple)):

@@ -621,7 +621,10 @@ class Recorder:
         """:func:`mass_balance_error` of the states recorded so far."""
         if not self.t:
             return math.nan
-        return mass_balance_error(np.concatenate(self.vol), np.concatenate(self.bvol))
+        # (the joined blocks replace the lists: result() then joins one block each)
+        self.vol = [np.concatenate(self.vol)]
+        self.bvol = [np.concatenate(self.bvol)]
+        return mass_balance_error(self.vol[0], self.bvol[0])
 
     def finish(self, status="complete", events=None, stats=None, extra=None) -> Result:
         res = self.result(status, events, stats, extra)

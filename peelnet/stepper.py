@@ -183,17 +183,18 @@ def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
 def _fill_bc(S, Wk, n_p, t, from_left):
     """Boundary values at ``t`` (the limit from the left at a knot when ``from_left``);
     callables come from ``Wk.funvals``, filled by the driver for that time and side."""
-    n_b = S.is_fun.size
-    for b in range(n_b):
-        if S.is_fun[b]:
+    is_fun, bvals, P, q = S.is_fun, Wk.bvals, Wk.P, Wk.q
+    n_dir = S.n_dir
+    for b in range(is_fun.size):
+        if is_fun[b]:
             v = Wk.funvals[b]
         else:
             v = schedule_value(S.offs, S.times, S.left, S.right, b, t, from_left)
-        Wk.bvals[b] = v
-        if b < S.n_dir:
-            Wk.P[n_p + b] = v
+        bvals[b] = v
+        if b < n_dir:
+            P[n_p + b] = v
         else:
-            Wk.q[b - S.n_dir] = v
+            q[b - n_dir] = v
 
 
 @jit
@@ -998,13 +999,13 @@ def _divided_difference(w, m, cur, H, i):
 
 
 @jit
-def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
+def _order_errors(Wk, Y, Vh, Tn, xs, wm, wp, t_new, k, nh, kmax, n_p, nc):
     """Normalised local errors the step just taken would have had at orders k-1 and k+1.
 
     The BDF-m local error is ``f[t_new, Tn[0..m]] prod_{j<m} (t_new - Tn[j]) / alpha_0(m)``
     with ``f[...]`` the divided difference of order m+1 through the new and past states
     (the same formula gives the order-k estimate used for step control). Returns -1 for
-    an order that is not available.
+    an order that is not available. ``wm``, ``wp``: scratch of ``N_HIST + 1``.
     """
     M = k + 2 if (k < kmax and nh >= k + 2) else k
     xs[0] = t_new
@@ -1022,8 +1023,8 @@ def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
     pp = pm * (t_new - xs[k]) * (t_new - xs[k + 1])
     # the top divided differences are fixed combinations of the values:
     # f[x_0..x_m] = sum_j y_j / prod_{i != j} (x_j - x_i)
-    wm = np.zeros(N_HIST + 1)
-    wp = np.zeros(N_HIST + 1)
+    wm[:] = 0.0
+    wp[:] = 0.0
     for j in range(k + 1):
         d = 1.0
         for i in range(k + 1):
@@ -1039,16 +1040,18 @@ def _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, kmax, n_p, nc):
             wp[j] = pp / ap / d
     sm = 0.0
     sp = 0.0
-    for i in range(n_p):
-        # cells on their volumes, nodes on pressure
-        H = Vh if i < nc else Y
-        cur = Wk.V[i] if i < nc else Wk.y[i]
-        if k >= 2:
-            r = _divided_difference(wm, k, cur, H, i) / Wk.scale[i]
-            sm += r * r
-        if M == k + 2:
-            r = _divided_difference(wp, M, cur, H, i) / Wk.scale[i]
-            sp += r * r
+    scale = Wk.scale
+    # cells on their volumes, nodes on pressure (two loops: choosing the history array
+    # per element took and dropped a reference at every element)
+    for part in range(2):
+        H, cur, lo, hi = (Vh, Wk.V, 0, nc) if part == 0 else (Y, Wk.y, nc, n_p)
+        for i in range(lo, hi):
+            if k >= 2:
+                r = _divided_difference(wm, k, cur[i], H, i) / scale[i]
+                sm += r * r
+            if M == k + 2:
+                r = _divided_difference(wp, M, cur[i], H, i) / scale[i]
+                sp += r * r
     em = math.sqrt(sm / max(n_p, 1)) if k >= 2 else -1.0
     ep = math.sqrt(sp / max(n_p, 1)) if M == k + 2 else -1.0
     return em, ep
@@ -1832,15 +1835,22 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     xs = np.zeros(N_HIST + 1)
     cv = np.zeros(N_HIST + 1)
     lw = np.zeros(N_HIST + 1)
+    wm = np.zeros(N_HIST + 1)
+    wp = np.zeros(N_HIST + 1)
     bps = S.bps
+    out_times = O.times
+    any_fun = False           # callables among the boundary values?
+    for b in range(S.is_fun.size):
+        any_fun = any_fun or S.is_fun[b]
     ev_room = Mo.ev_t.size - (io[IO.N_CH_MON] + Mo.v_cell.size)
     ist[IST.CALL_STEPS] = 0
     while True:
         # -- outputs passed by the last step, then the re-initialisation after a jump ----
-        if _emit_outputs(K, S, wP, Hi, O, st, ist, cnt, lw):
+        if ist[IST.OUT_NEXT] < out_times.size and out_times[ist[IST.OUT_NEXT]] <= st[ST.T] \
+                and _emit_outputs(K, S, wP, Hi, O, st, ist, cnt, lw):
             return OUT_FULL
         if ist[IST.NEED_REINIT] == 1:      # a jump: consistent state, then restart
-            if _needs_bc(S, st, ist, st[ST.T], RIGHT):
+            if any_fun and _needs_bc(S, st, ist, st[ST.T], RIGHT):
                 return NEED_BC
             _reinit(K, LP, LW, S, Wk, Hi, A, fo, io, st, ist, cnt, n_p)
             ist[IST.NEED_REINIT] = 0
@@ -1885,7 +1895,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             landing = False
             st[ST.H_KEEP] = 0.0
         # -- boundary values at the end of the step (limit from the left) ------------------
-        if _needs_bc(S, st, ist, t_new, LEFT):
+        if any_fun and _needs_bc(S, st, ist, t_new, LEFT):
             return NEED_BC
         ist[IST.CALL_STEPS] += 1
         _fill_bc(S, Wk, n_p, t_new, True)
@@ -2069,7 +2079,8 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if io[IO.METHOD] > 2 and nh >= 2 and fo[FO.FIXED] == 0.0:
             ist[IST.NSAME] += 1
             if ist[IST.NSAME] > k:
-                em, ep = _order_errors(Wk, Y, Vh, Tn, xs, t_new, k, nh, io[IO.METHOD], n_p, nc)
+                em, ep = _order_errors(Wk, Y, Vh, Tn, xs, wm, wp, t_new, k, nh, io[IO.METHOD],
+                                        n_p, nc)
                 fm = 0.0 if em < 0.0 else (fo[FO.FAC_MAX] if em == 0.0 else
                                            fo[FO.SAFETY] * em ** (-1.0 / k))
                 fp = 0.0 if ep < 0.0 else (fo[FO.FAC_MAX] if ep == 0.0 else

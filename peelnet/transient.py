@@ -282,15 +282,19 @@ class _StepperTemplate:
 
     def _reset(self, tabs, active_set):
         lin, work, hist, mon, act = tabs
+        # (the size tests skip the empty tables -- a third of them in a network without
+        # valves -- at ~0.5 us a fill)
         for t in (lin, work, hist):
             for a in t:
-                a.fill(0)
+                if a.size:
+                    a.fill(0)
         work.dVJ[:] = self.dVJ
-        for k, v in self.mon._asdict().items():
-            if k not in _MON_SHARED:
+        for k, v in zip(mon._fields, self.mon):
+            if v.size and k not in _MON_SHARED:
                 np.copyto(getattr(mon, k), v)
         for a, b in zip(act, self._empty if active_set else self._full):
-            np.copyto(a, b)
+            if a.size:
+                np.copyto(a, b)
 
     def give_back(self, key, tabs, recs):
         """Keep a finished run's tables (and records) for the next run, unless they are
@@ -1129,6 +1133,13 @@ def _save_grid(save_at, t_end, to_si) -> np.ndarray:
     if save_at is None:
         return _default_save_times(0.0, t_end)
     arr = np.asarray(save_at) if isinstance(save_at, (np.ndarray, list, tuple)) else None
+    if arr is not None and arr.dtype.kind in "fiu" and arr.size <= 16:
+        # a few plain times (a final state, a handful of saves): the same grid in plain
+        # Python, ~10x cheaper than numpy's at this size
+        ts = [float(x) for x in arr.reshape(-1)]
+        if not all(map(math.isfinite, ts)):
+            raise ValueError("save_at: times must be finite")
+        return np.array(sorted({0.0, t_end, *(x for x in ts if 0.0 < x < t_end)}))
     if arr is not None and arr.dtype.kind in "fiu":     # plain numbers are seconds
         save = arr.astype(float).reshape(-1)
     else:
@@ -1222,6 +1233,12 @@ class _Recording:
                                     EVENT_WINDOW * t_end / max(save.size - 1, 1),
                                     MAX_EXTRA * save.size)
         self.save_arr = save            # (sorted, unique: _save_grid)
+        # The start's row is held back to go in with the first batch of outputs (one
+        # snapshot and one append for both: ~50 us of a 1 ms run) when nothing reads
+        # the record before: no file written as the run goes, no event saver, no beams.
+        # :meth:`done` (called on every way out of a run) puts it in if no batch came.
+        self._hold = rec.path is None and self.saver is None and beams is None
+        self._held = None
 
     def record_rows(self, T, Y, V, B, series, from_left=True):
         # a state saved at a jump is the one just before it: boundary values from the
@@ -1234,18 +1251,33 @@ class _Recording:
             T, Y, V, B = T[new], Y[new], V[new], B[new]
             series = {k: v[new] for k, v in series.items()}
         P = np.concatenate([Y[:, :system.n_p], system.bc_pressures_at(T, from_left)], axis=1)
+        self._extend(T, P, V, B, series)
+
+    def _extend(self, T, P, V, B, series):
+        held, self._held = self._held, None
+        if held is not None:
+            if held[4].keys() == series.keys():
+                T, P, V, B = (np.concatenate([h, x]) for h, x in zip(held, (T, P, V, B)))
+                series = {k: np.concatenate([held[4][k], v]) for k, v in series.items()}
+            else:
+                self._extend(*held)
         p, a, nodep, q, valves = self.snap.rows(P)
-        rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves, series)
+        self.rec.extend(T, p, a, nodep, q, B, V.sum(axis=1), valves, series)
 
     def record(self, t, y, V, B, from_left=True):
         # a state that is not an interpolated output (the start, the reached state):
         # its boundary flows come from the edge flows (NaN here)
         series = self.beams.snapshot() if self.beams is not None else {}
         series["boundary/flow"] = np.full(B.size, np.nan)
+        series = {k: np.asarray(v)[None] for k, v in series.items()}
+        if self._hold:
+            self._hold = False
+            # (copies: the stepper's tables move on)
+            self._held = (np.array([float(t)]), self.stp.pressures_ext(y, t, from_left)[None],
+                          np.array(V, float)[None], np.array(B, float)[None], series)
+            return
         self.record_rows(np.array([t]), np.asarray(y)[None], np.asarray(V)[None],
-                         np.asarray(B)[None],
-                         {k: np.asarray(v)[None] for k, v in series.items()},
-                         from_left=from_left)
+                         np.asarray(B)[None], series, from_left=from_left)
 
     def on_outputs(self, T, Y, V, B, Q):
         saver, beams = self.saver, self.beams
@@ -1275,6 +1307,8 @@ class _Recording:
     def done(self):
         if self.saver is not None:
             self.saver.finish()
+        if self._held is not None:
+            self._extend(*self._held)
 
 
 def _record_reached(stp, rec, record):

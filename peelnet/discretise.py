@@ -15,6 +15,7 @@ A :class:`System` is plain, immutable data; it holds no state of a run.
 
 from __future__ import annotations
 
+import functools
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -176,6 +177,10 @@ class System:
         ts = np.asarray(ts, float)
         if not self.dirichlet:
             return np.zeros((ts.size, 0))
+        if ts.size <= 4:        # (a start, a final state: the scalar path, one array)
+            sch = [self.schedules[n] for n in self.dirichlet]
+            return np.array([[f(t, side) for f in sch] for t in ts.ravel().tolist()],
+                            dtype=float).reshape(ts.size, len(sch))
         return np.stack([self.schedules[n].values(ts, side) for n in self.dirichlet], axis=1)
 
     def bc_flows(self, t: float, from_left: bool = False) -> np.ndarray:
@@ -238,8 +243,9 @@ def cell_counts(net, cells) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=1)
 def default_memory_limit() -> float:
-    """Half the physical memory (bytes), or 8 GiB when it cannot be read."""
+    """Half the physical memory (bytes), or 8 GiB when it cannot be read (read once)."""
     import os
 
     try:

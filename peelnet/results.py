@@ -482,6 +482,13 @@ def mass_balance_error(vol, bvol) -> float:
     with no saved time."""
     if not len(vol):
         return math.nan
+    if len(vol) <= 8 and bvol.ndim == 2:
+        # (a few saved times, as in a final-state run: plain Python, ~5x cheaper here)
+        v, b = vol.tolist(), bvol.tolist()
+        defect = max(abs(vi - v[0] - sum(bi)) for vi, bi in zip(v, b))
+        scale = max(max(map(abs, v)), max((abs(x) for bi in b for x in bi), default=0.0),
+                    1e-300)
+        return float(defect / scale)
     net_in = bvol.sum(axis=1) if bvol.size else np.zeros_like(vol)
     defect = np.abs(vol - vol[0] - net_in)
     scale = max(float(np.max(np.abs(vol))), float(np.max(np.abs(bvol), initial=0)), 1e-300)
@@ -602,6 +609,10 @@ class Recorder:
         m = self.meta
 
         def stack(blocks, shape):
+            # (one block -- a short run, or the ones mass_balance_error joined -- is
+            # taken as it is: blocks are never written after they are appended)
+            if len(blocks) == 1:
+                return blocks[0]
             return np.concatenate(blocks, axis=0) if blocks else np.zeros((0,) + shape)
 
         return Result(

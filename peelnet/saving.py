@@ -44,6 +44,10 @@ def is_member(sorted_values, T) -> np.ndarray:
     T = np.asarray(T, float)
     if not sorted_values.size:
         return np.zeros(T.shape, bool)
+    if T.size <= 4 and T.ndim == 1:           # (a final state: a set lookup, no numpy)
+        vals = set(sorted_values.tolist()) if sorted_values.size <= 64 else None
+        if vals is not None:
+            return np.array([t in vals for t in T.tolist()], dtype=bool)
     k = np.minimum(np.searchsorted(sorted_values, T), sorted_values.size - 1)
     return sorted_values[k] == T
 

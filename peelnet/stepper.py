@@ -180,6 +180,21 @@ def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
 # ---------------------------------------------------------------------------------------
 
 @jit
+def reset_tables(fz, iz, fd, fs, id_, is_):
+    """Zero the arrays of ``fz`` (float64) and ``iz`` (int64), copy ``fs[k]`` into
+    ``fd[k]`` and ``is_[k]`` into ``id_[k]`` (typed lists of flat views): the reset of a
+    kept set of work tables in one call (``transient._StepperTemplate``)."""
+    for a in fz:
+        a[:] = 0.0
+    for a in iz:
+        a[:] = 0
+    for k in range(len(fd)):
+        fd[k][:] = fs[k]
+    for k in range(len(id_)):
+        id_[k][:] = is_[k]
+
+
+@jit
 def _fill_bc(S, Wk, n_p, t, from_left):
     """Boundary values at ``t`` (the limit from the left at a knot when ``from_left``);
     callables come from ``Wk.funvals``, filled by the driver for that time and side."""

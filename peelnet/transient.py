@@ -21,6 +21,7 @@ from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
 from ._jit import call_kept, record
 from .errors import SolverError
+from .network import Network
 from .kernels import assemble, cell_areas, kern_record, snapshot_rows
 from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
 from .results import EventTable, Recorder, Result
@@ -203,6 +204,9 @@ class _StepperTemplate:
     def __init__(self, sysm: System):
         self.system = sysm
         self.sched0 = self.sched0_record = None    # the schedule table without located jumps
+        self.fio: dict = {}        # (fo, io, first step) per options and t_end (Stepper)
+        self._sizes: dict = {}     # bytes of a set of work tables, per pool key
+        self._out = None           # the last output table handed back, and its record
         offs, times, left, right, is_fun = schedule_tables(sysm)
         self.sched_parts = (offs, times, left, right, is_fun)
         self.funs = [(b, sysm.schedules[nm]) for b, nm in enumerate(sysm.boundaries)
@@ -264,12 +268,12 @@ class _StepperTemplate:
         pool = self.__dict__.setdefault("_pool", {}).get(key)
         if pool:
             try:
-                tabs, recs = pool.pop()
+                tabs, recs, zl = pool.pop()
             except IndexError:      # (another thread took it)
                 tabs = None
             if tabs is not None:
-                self._reset(tabs, active_set)
-                return key, tabs, recs
+                zl = self._reset(tabs, active_set, zl)
+                return key, tabs, (recs, zl)
         sysm = self.system
         n_p = sysm.n_p
         lin = make_lin_work(plan, threads=threads)
@@ -278,32 +282,83 @@ class _StepperTemplate:
         hist = S.Hist(Y=np.zeros((S.N_HIST, n_p)), Tn=np.zeros(S.N_HIST),
                       Vh=np.zeros((S.N_HIST - 1, n_p)), Bh=np.zeros((S.N_HIST - 1, sysm.n_bnd)))
         tabs = (lin, work, hist, self.monitor(), self.active(active_set))
-        return key, tabs, None
+        return key, tabs, (None, None)
 
-    def _reset(self, tabs, active_set):
+    def _reset(self, tabs, active_set, zl):
+        """Reset a kept set of tables to a fresh stepper's start; returns the typed lists
+        of their float64 and int64 arrays (made at the first reset, kept with the set:
+        zeroing them is one compiled call instead of ~40 numpy calls)."""
         lin, work, hist, mon, act = tabs
-        # (the size tests skip the empty tables -- a third of them in a network without
-        # valves -- at ~0.5 us a fill)
-        for t in (lin, work, hist):
-            for a in t:
-                if a.size:
-                    a.fill(0)
-        work.dVJ[:] = self.dVJ
-        for k, v in zip(mon._fields, self.mon):
-            if v.size and k not in _MON_SHARED:
-                np.copyto(getattr(mon, k), v)
-        for a, b in zip(act, self._empty if active_set else self._full):
-            if a.size:
-                np.copyto(a, b)
+        if zl is None:
+            # the copies: storage derivatives, the monitor's state, the active set
+            pairs = [(work.dVJ, self.dVJ)]
+            pairs += [(getattr(mon, k), v) for k, v in zip(mon._fields, self.mon)
+                      if k not in _MON_SHARED]
+            pairs += list(zip(act, self._empty if active_set else self._full))
+            zl = _reset_lists([a for t in (lin, work, hist) for a in t], pairs)
+        call_kept(self.system.memo, S.reset_tables, *zl[:6])
+        for a in zl[6]:
+            a.fill(0)
+        for a, b in zl[7]:
+            np.copyto(a, b)
+        return zl
 
-    def give_back(self, key, tabs, recs):
-        """Keep a finished run's tables (and records) for the next run, unless they are
-        large."""
-        if sum(a.nbytes for t in tabs for a in t) > self._KEEP_BYTES:
+    def out_table(self, out_times):
+        """``(table, record or None)``: an output table for these output times, the one
+        handed back by the last run (with its record) when it had the same times, else
+        a new one."""
+        kept, self._out = self._out, None
+        if kept is not None and kept[0].times.shape == out_times.shape and \
+                kept[0].times.tobytes() == out_times.tobytes():
+            return kept
+        sysm = self.system
+        return S.make_out(out_times, sysm.n_p, sysm.n_cells, sysm.n_bnd), None
+
+    def give_back_out(self, out, rec):
+        """Keep a finished run's output table (its rows are copied out by then)."""
+        if out.Y.nbytes <= self._KEEP_BYTES:
+            self._out = (out, rec)
+
+    def give_back(self, key, tabs, kept):
+        """Keep a finished run's tables (and ``kept = (records, zero lists)``) for the
+        next run, unless they are large."""
+        size = self._sizes.get(key)     # (every set under one key has the same shapes)
+        if size is None:
+            size = self._sizes[key] = sum(a.nbytes for t in tabs for a in t)
+        if size > self._KEEP_BYTES:
             return
         pool = self.__dict__.setdefault("_pool", {}).setdefault(key, [])
         if len(pool) < self._POOL_SIZE:
-            pool.append((tabs, recs))
+            pool.append((tabs, *kept))
+
+
+def _reset_lists(zero, pairs):
+    """The arguments of :func:`stepper.reset_tables` for arrays to ``zero`` and
+    ``(destination, source)`` pairs to copy: numba typed lists of flat views of the
+    non-empty C-ordered float64 and int64 arrays (zeros; float copies, destinations then
+    sources; int copies), then plain lists of the others (done by numpy)."""
+    from numba import typed, types
+
+    F, I = types.float64[::1], types.int64[::1]
+    fz, iz, fd, fs, id_, is_ = (typed.List.empty_list(t) for t in (F, I, F, F, I, I))
+    rest_z, rest_c = [], []
+    flat = lambda a, t: a.flags.c_contiguous and a.dtype == t  # noqa: E731
+    for a in zero:
+        if a.size:
+            (fz.append if flat(a, np.float64) else iz.append if flat(a, np.int64)
+             else rest_z.append)(a.reshape(-1) if a.flags.c_contiguous else a)
+    for a, b in pairs:
+        if not a.size:
+            continue
+        if flat(a, np.float64) and flat(b, np.float64) and a.shape == b.shape:
+            fd.append(a.reshape(-1))
+            fs.append(b.reshape(-1))
+        elif flat(a, np.int64) and flat(b, np.int64) and a.shape == b.shape:
+            id_.append(a.reshape(-1))
+            is_.append(b.reshape(-1))
+        else:
+            rest_c.append((a, b))
+    return fz, iz, fd, fs, id_, is_, rest_z, rest_c
 
 
 class Stepper:
@@ -326,7 +381,8 @@ class Stepper:
     def __init__(self, system: System, options: Options, p_scale: float, t_end: float,
                  out_times=()):
         self.system = system
-        self.options = options.check()
+        # (simulate's options are checked already: the kept ones are private and fixed)
+        self.options = options if _options_kept(options) else options.check()
         self.t_end = t_end
         sysm = system
         if "plan" not in sysm.memo:
@@ -338,7 +394,7 @@ class Stepper:
         self._funs = tpl.funs
         self._found: dict = {b: set() for b, _ in self._funs}   # located jumps
         # work tables (fresh, or kept from a finished run of this system and reset)
-        self._pool_key, tabs, self._kept_recs = tpl.tables(
+        self._pool_key, tabs, (self._kept_recs, self._zero_lists) = tpl.tables(
             self.plan, self.options.threads, self.options.active_set, sysm.n_bnd)
         self.lin, self.work, self.hist, self.mon, self.act = tabs
         self._sched_parts = tpl.sched_parts
@@ -346,7 +402,35 @@ class Stepper:
         self._bk_ok = tpl.bk_ok
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
-        self.out = S.make_out(np.asarray(out_times, float), n_p, nc, nb)
+        self.out, self._out_rec = tpl.out_table(np.asarray(out_times, float))
+        o = self.options
+        # (on the values and their types: an Options is mutable, and 1 == 1.0 == True;
+        # simulate's kept ones are fixed, their identity will do)
+        key = (t_end, id(o)) if o is options and _options_kept(o) else \
+            (t_end, *((type(v), v) for v in o.__dict__.values()))
+        fio = tpl.fio.get(key)
+        if fio is None:
+            if len(tpl.fio) >= 8:
+                tpl.fio.clear()
+            fio = tpl.fio[key] = self._step_options(t_end)
+        fo, io, first = fio
+        self.fo, self.io = fo.copy(), io.copy()
+        self.st = np.zeros(len(ST))
+        self.ist = np.zeros(len(IST), np.int64)
+        self.cnt = np.zeros(len(CNT), np.int64)
+        self.st[ST.H] = first
+        self.st[ST.FUN_T] = math.nan
+        self.set_pressure_scale(p_scale)
+        self.compile_time = 0.0
+        self.solve_time = 0.0
+        self._adaptive = True
+        self.events_raw: list = []
+        self.jumps_located: list = []
+
+    def _step_options(self, t_end):
+        """``(fo, io, first step)`` of the compiled loop for these options and ``t_end``
+        (the same for every run of a system with them: kept on its template)."""
+        sysm = self.system
         n_ch = len(sysm.channels)
         o = self.options
         first = o.first_step if o.first_step is not None else \
@@ -383,20 +467,9 @@ class Stepper:
         # storage booking (stepper._book_storage) where a prescribed pressure on an edge
         # can take the steps' Newton defect; not with floating manifold clusters (there
         # the two-stage ladder from dry failed with it, tests/test_robustness.py)
-        if o.booking == "storage" and self.sched.bk_ok.any() and not len(self.system.clusters):
+        if o.booking == "storage" and self._bk_ok.any() and not len(self.system.clusters):
             io[IO.STORE_BOOK] = 1
-        self.fo, self.io = fo, io
-        self.st = np.zeros(len(ST))
-        self.ist = np.zeros(len(IST), np.int64)
-        self.cnt = np.zeros(len(CNT), np.int64)
-        self.st[ST.H] = first
-        self.st[ST.FUN_T] = math.nan
-        self.set_pressure_scale(p_scale)
-        self.compile_time = 0.0
-        self.solve_time = 0.0
-        self._adaptive = True
-        self.events_raw: list = []
-        self.jumps_located: list = []
+        return fo, io, first
 
     # -- schedules ----------------------------------------------------------------------
     def _rebuild_sched(self):
@@ -551,10 +624,11 @@ class Stepper:
         # front monitors: channels wet everywhere (pre-wet) have no front to follow
         pwet = self.fo[FO.P_WET]
         M = self.mon
-        for c in range(len(sysm.channels)):
-            o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
-            if (y0[o:e] > pwet).any():
-                M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival to report
+        if sysm.n_cells and y0[:sysm.n_cells].max() > pwet:     # (else all dry)
+            for c in range(len(sysm.channels)):
+                o, e = sysm.cell_offset[c], sysm.cell_offset[c + 1]
+                if (y0[o:e] > pwet).any():
+                    M.done_s[c] = M.done_e[c] = 1   # not dry at the start: no arrival
         t_c = _time.perf_counter()
         compiled = len(S.advance.overloads)    # (``signatures`` hashes every type: 0.1 ms)
         status = self.advance_to(t0)            # the consistent start (compiles once)
@@ -563,7 +637,7 @@ class Stepper:
             self.solve_time = 0.0
         if status != S.DONE:
             raise SolverError(f"could not start: {S.STATUS_TEXT.get(status, status)}")
-        P0 = self.pressures_ext(self.y, t0)
+        P0 = self.pressures_ext(self.y, t0) if M.v_cell.size else None
         for k in range(M.v_cell.size):
             c = S.valve_closure(P0[M.v_cell[k]], P0[M.v_ctrl[k]], M.v_U0[k], M.v_alpha[k],
                                 M.v_beta[k], M.v_Uc[k], M.v_Ul[k])
@@ -614,8 +688,9 @@ class Stepper:
                     own[0] if own else record(self.lin),
                     tpl.sched0_record if self.sched is tpl.sched0 else record(self.sched),
                     *(own[1:] if own else (record(t) for t in tabs[3:7])),
-                    record(self.out))
+                    self._out_rec if self._out_rec is not None else record(self.out))
             self._kept_recs = (recs[1], *recs[3:7])
+            self._out_rec = recs[7]
             kept = self._recs = (tabs, recs)
         return kept[1]
 
@@ -624,7 +699,9 @@ class Stepper:
         not be advanced again)."""
         if getattr(self, "_kept_recs", None) is not None:
             self._tpl.give_back(self._pool_key, (self.lin, self.work, self.hist, self.mon,
-                                                 self.act), self._kept_recs)
+                                                 self.act),
+                                (self._kept_recs, self._zero_lists))
+            self._tpl.give_back_out(self.out, self._out_rec)
         self._kept_recs = None
         self.lin = self.work = self.hist = self.mon = self.act = None
 
@@ -690,23 +767,23 @@ class Stepper:
         self.ist[IST.NEV] = 0
 
     def stats(self) -> dict:
-        c = self.cnt
-        return {"steps": int(c[CNT.STEPS]), "rejected": int(c[CNT.REJECTED]),
-                "newton_iterations": int(c[CNT.NEWTON]), "jacobians": int(c[CNT.NJAC]),
-                "factorisations": int(c[CNT.NFAC]), "residuals": int(c[CNT.NRES]),
-                "newton_failures": int(c[CNT.NFAIL]), "compile_time": self.compile_time,
-                "active_set_retries": int(c[CNT.NBREACH]),
-                "active_set_full_fallbacks": int(c[CNT.FULL_SET]),
-                "reinitialisations": int(c[CNT.NREINIT]),
-                "reinitialisation_failures": int(c[CNT.REINIT_FAIL]),
+        c = self.cnt.tolist()       # (Python ints: one conversion, not one per entry)
+        return {"steps": c[CNT.STEPS], "rejected": c[CNT.REJECTED],
+                "newton_iterations": c[CNT.NEWTON], "jacobians": c[CNT.NJAC],
+                "factorisations": c[CNT.NFAC], "residuals": c[CNT.NRES],
+                "newton_failures": c[CNT.NFAIL], "compile_time": self.compile_time,
+                "active_set_retries": c[CNT.NBREACH],
+                "active_set_full_fallbacks": c[CNT.FULL_SET],
+                "reinitialisations": c[CNT.NREINIT],
+                "reinitialisation_failures": c[CNT.REINIT_FAIL],
                 "jumps_located": [(float(t), b) for t, b in self.jumps_located],
-                "interpolated_outputs": int(c[CNT.NINTERP]),
-                "steps_by_order": [int(c[CNT.ORD1 + k]) for k in range(5)],
+                "interpolated_outputs": c[CNT.NINTERP],
+                "steps_by_order": c[CNT.ORD1:CNT.ORD1 + 5],
                 "solve_time": self.solve_time,
                 "cells": self.system.n_cells, "unknowns": self.system.n_p,
                 "method": self.options.method, "jacobian": self.options.jacobian,
                 "booking": "storage" if self.io[IO.STORE_BOOK] else "flux",
-                "storage_booked_steps": int(c[CNT.NSTORE]),
+                "storage_booked_steps": c[CNT.NSTORE],
                 "rtol": float(self.fo[FO.RTOL]), "atol": float(self.st[ST.ATOL_EFF]),
                 "pressure_scale": float(self.p_scale),
                 "unbooked_volume": float(self.st[ST.UNBOOKED])}
@@ -764,6 +841,18 @@ def initial_state(system: System, initial, t0: float = 0.0, cells=64) -> np.ndar
 
 
 def result_meta(system: System, stored: list, p_wet: float) -> dict:
+    """The ``meta`` of a result (a new dict each call; its entries, made once per
+    system, stored channels and wet threshold, are shared and read-only)."""
+    kept = system.memo.setdefault("result_meta", {})
+    key = (tuple(stored), p_wet)
+    if key not in kept:
+        if len(kept) >= 8:
+            kept.clear()
+        kept[key] = _result_meta(system, stored, p_wet)
+    return dict(kept[key])
+
+
+def _result_meta(system: System, stored: list, p_wet: float) -> dict:
     net = system.network
     channels = {}
     off = 0
@@ -973,12 +1062,11 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         The step size collapsed or the solution became non-finite; ``err.result`` holds
         everything computed before (the last reached state included).
     """
-    from .scene import Scene
     from .units import to_si
 
     given = dict(t_end=t_end, cells=cells, rtol=rtol, atol=atol, method=method,
                  initial=initial, save_at=save_at, fields=fields)
-    if isinstance(net, Scene):
+    if not isinstance(net, Network) and _is_scene(net):
         if scene_text is None:
             scene_text = net.text
         net, run = _from_scene(net, t_end, given)
@@ -986,7 +1074,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         run = {k: v for k, v in given.items() if v is not None}
     if run.get("t_end") is None:
         raise ValueError("simulate: give t_end (or a scene with run.t_end)")
-    t_end = to_si(run.pop("t_end"), "time", "t_end")
+    t_end = run.pop("t_end")
+    t_end = float(t_end) if type(t_end) in (float, int) else to_si(t_end, "time", "t_end")
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive finite time, got {t_end!r}")
     cells = run.get("cells", 64)
@@ -1013,7 +1102,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     stp.init(y0, 0.0)
     if pressure_scale is None:
         # the consistent start may reveal the scale (a pump's pressure into a dry channel)
-        p_run = max(p_scale, float(np.max(np.abs(stp.y), initial=0.0)))
+        y = stp.y
+        p_run = max(p_scale, -float(y.min()), float(y.max())) if y.size else p_scale
         if p_run > 0 and p_run != stp.p_scale:
             stp.set_pressure_scale(p_run)
     meta = result_meta(system, stored, float(stp.fo[FO.P_WET]))
@@ -1097,6 +1187,11 @@ def _options(options, run, overrides) -> Options:
     return _make_options(options, run, overrides)
 
 
+def _options_kept(o) -> bool:
+    """Is ``o`` one of the checked options :func:`_options` keeps (never changed)?"""
+    return o is _DEFAULT_OPTIONS or any(o is v for v in _OPTIONS_SEEN.values())
+
+
 def _make_options(options, run, overrides) -> Options:
     base = options or _DEFAULT_OPTIONS
     kw = {f.name: getattr(base, f.name) for f in _dc_fields(Options)}
@@ -1127,6 +1222,12 @@ def _fine_times(net, cells, save, wanted, n_stored, memory_limit) -> np.ndarray:
     except NetworkError:
         return np.zeros(0)
     return fine_times(save)
+
+
+def _is_scene(x) -> bool:
+    from .scene import Scene
+
+    return isinstance(x, Scene)
 
 
 def _save_grid(save_at, t_end, to_si) -> np.ndarray:
@@ -1295,6 +1396,10 @@ class _Recording:
             if snaps:
                 series.update({k: np.array([d[k] for d in snaps]) for k in snaps[0]})
             series = {k: (v if k.startswith("beam/") else v[wanted]) for k, v in series.items()}
+        elif wanted.all():          # (every output a save: the batch as it is)
+            if saver is None:
+                self.record_rows(T, Y, V, B, series)
+                return
         else:
             series = {k: v[wanted] for k, v in series.items()}
         if not np.any(wanted):

@@ -491,6 +491,8 @@ def _freeze(x):
         return ("array", x.dtype.str, x.shape, x.tobytes())
     if isinstance(x, (float, np.floating)):
         return float(x)
+    if isinstance(x, Schedule):
+        return x        # (compared by value; its hash formats its whole table)
     try:
         hash(x)
     except TypeError:

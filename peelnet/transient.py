@@ -404,10 +404,7 @@ class Stepper:
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
         self.out, self._out_rec = tpl.out_table(np.asarray(out_times, float))
         o = self.options
-        # (on the values and their types: an Options is mutable, and 1 == 1.0 == True;
-        # simulate's kept ones are fixed, their identity will do)
-        key = (t_end, id(o)) if o is options and _options_kept(o) else \
-            (t_end, *((type(v), v) for v in o.__dict__.values()))
+        key = (t_end, o)        # (frozen, compared by value: equal options, equal tables)
         fio = tpl.fio.get(key)
         if fio is None:
             if len(tpl.fio) >= 8:
@@ -1412,8 +1409,9 @@ class _Recording:
     def done(self):
         if self.saver is not None:
             self.saver.finish()
-        if self._held is not None:
-            self._extend(*self._held)
+        held, self._held = self._held, None
+        if held is not None:
+            self._extend(*held)
 
 
 def _record_reached(stp, rec, record):

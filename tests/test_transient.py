@@ -464,3 +464,98 @@ def test_kept_work_tables_start_every_run_afresh():
     b = Stepper(sysm, _DEFAULT_OPTIONS, 30e3, 1.0)
     assert all(x is not y for x, y in zip((a.work, a.hist, a.mon, a.act, a.lin),
                                           (b.work, b.hist, b.mon, b.act, b.lin)))
+
+
+def _sealed_channel():
+    net = pn.Network(viscosity=1e-3, contact_gap=1e-13)
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=0.05, **CH)
+    return net
+
+
+def _same_rows(a, b):
+    for name in ("t", "p_cells", "a_cells", "node_p", "edge_q", "bvol", "vol"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_start_row_held_for_the_first_batch_gives_the_rows_of_a_file_run(tmp_path):
+    """Without a file, the start's row waits to go in with the first batch of outputs
+    (one snapshot for both); the rows are those of a run writing an HDF5 file, where it
+    goes in at once. A run stopped before its first save still has it."""
+    net = _sealed_channel()
+    t_end = 0.2
+    kw = dict(cells=16, rtol=1e-3, save_at=[0.05, t_end])
+    held = pn.simulate(net, t_end, **kw)
+    written = pn.simulate(net, t_end, out=tmp_path / "run.h5", **kw)
+    _same_rows(held, written)
+    assert held.t.tolist() == [0.0, 0.05, t_end]
+    assert held.stats["mass_balance_error"] == written.stats["mass_balance_error"]
+    stopped = pn.simulate(net, t_end, **kw, max_steps=3)
+    assert stopped.status == "stopped" and stopped.t[0] == 0.0 and stopped.t.size == 2
+    np.testing.assert_array_equal(stopped.p_cells[0], held.p_cells[0])
+    np.testing.assert_array_equal(stopped.node_p[0], held.node_p[0])
+
+
+def test_repeated_runs_with_other_saves_and_options_match_fresh_runs():
+    """Kept per system between runs: the output table (when the output times repeat),
+    the step options (per options and t_end), the result meta. Runs alternating save
+    grids and tolerances give the rows of the same runs on a network built afresh."""
+    net = _sealed_channel()
+    t_end = 0.2
+    plans = [dict(save_at=[t_end]), dict(save_at=[0.1, t_end]), dict(save_at=[t_end]),
+             dict(save_at=[t_end], rtol=1e-5), dict(save_at=[0.1, t_end], dgmax=0.1),
+             dict(save_at=[t_end])]
+    for kw in plans:
+        again = pn.simulate(net, t_end, cells=16, **kw)
+        fresh = pn.simulate(_sealed_channel(), t_end, cells=16, **kw)
+        _same_rows(again, fresh)
+        assert again.stats["steps"] == fresh.stats["steps"]
+        assert again.stats["jacobians"] == fresh.stats["jacobians"]
+        assert again.stats["rtol"] == kw.get("rtol", 1e-4)
+        assert again.meta["channels"] == fresh.meta["channels"]
+        assert again.meta["nodes"] == fresh.meta["nodes"]
+    a, b = (pn.simulate(net, t_end, cells=16, save_at=[t_end]) for _ in range(2))
+    assert a.meta is not b.meta           # (a new dict each run)
+
+
+def test_plain_python_paths_for_a_few_rows_equal_the_array_paths():
+    """The short-cuts taken for a few saved times (mass balance, save-time membership,
+    boundary pressures, the save grid) give the values of the general paths."""
+    from peelnet.results import mass_balance_error
+    from peelnet.saving import is_member
+    from peelnet.transient import _save_grid
+    from peelnet.units import to_si
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 5, 8):
+        vol = rng.random(n)
+        bvol = rng.standard_normal((n, 3))
+        short = mass_balance_error(vol, bvol)
+        ref = np.max(np.abs(vol - vol[0] - bvol.sum(axis=1))) / max(
+            np.max(np.abs(vol)), np.max(np.abs(bvol)))
+        assert short == pytest.approx(ref, rel=1e-15)
+        assert mass_balance_error(vol, bvol[:, :0]) == pytest.approx(
+            np.max(np.abs(vol - vol[0])) / np.max(np.abs(vol)), rel=1e-15)
+    saves = np.array([0.0, 0.1, 0.25, 1.0])
+    for T in ([1.0], [0.1, 0.2], [0.3, 0.25, 1.0, 2.0]):
+        np.testing.assert_array_equal(is_member(saves, np.array(T)), np.isin(T, saves))
+    net = pn.Network(viscosity=1e-3)
+    net.add_inlet("a", pressure=pn.Step(0.5, 2e3, initial=1e3))
+    net.add_inlet("b", pressure=pn.Ramp(0.0, 1.0, 4e3))
+    net.add_outlet("o")
+    net.add_manifold("m1", "a", "o", length=0.01, radius=1e-3)
+    net.add_manifold("m2", "b", "o", length=0.01, radius=1e-3)
+    sysm = discretise(net, 4)
+    for side in (False, True):
+        for ts in ([0.5], [0.0, 0.5, 0.7], [0.5] * 5):
+            got = sysm.bc_pressures_at(ts, side)
+            assert got.shape == (len(ts), len(sysm.dirichlet))
+            np.testing.assert_array_equal(got, np.array([sysm.bc_pressures(t, side)
+                                                         for t in ts]))
+    for save_at in ([0.5], [0.7, 0.2, 0.2, 3.0, -1.0, 1.0], np.array([0.3, 0.1])):
+        grid = _save_grid(save_at, 1.0, to_si)
+        ref = np.unique(np.concatenate([[0.0, 1.0], [x for x in save_at if 0 < x < 1.0]]))
+        np.testing.assert_array_equal(grid, ref)
+    with pytest.raises(ValueError, match="finite"):
+        _save_grid([0.5, math.nan], 1.0, to_si)

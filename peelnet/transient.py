@@ -904,6 +904,12 @@ class _Snapshot:
         vals = system.valves
         self.v_cell = np.array([v["cell"] for v in vals], dtype=np.int64)
         self.v_ctrl = np.array([v["ctrl"] for v in vals], dtype=np.int64)
+        # every cell stored (the default): slices instead of an index array; every edge
+        # end a face (no sealed channel end): one gather per end
+        nc = system.n_cells
+        self._all_cells = self.store_idx.size == nc and \
+            np.array_equal(self.store_idx, np.arange(nc))
+        self._all_ends = bool(self._m0.all() and self._m1.all())
 
     def __call__(self, P):
         """The saved quantities of one extended pressure vector ``P``."""
@@ -919,12 +925,16 @@ class _Snapshot:
         A = np.zeros((n, s.n_cells))
         fq = np.zeros((n, s.n_faces))
         call_kept(s.memo, snapshot_rows, kern_record(s), P, A, fq)
-        q = np.zeros((n, self.first.size, 2))
-        m0, m1 = self._m0, self._m1
-        q[:, m0, 0] = fq[:, self._f0]
-        q[:, m1, 1] = fq[:, self._f1]
+        if self._all_ends:
+            q = np.stack([fq[:, self._f0], fq[:, self._f1]], axis=2)
+        else:
+            q = np.zeros((n, self.first.size, 2))
+            q[:, self._m0, 0] = fq[:, self._f0]
+            q[:, self._m1, 1] = fq[:, self._f1]
         valves = np.stack([P[:, self.v_cell], A[:, self.v_cell], P[:, self.v_ctrl]], axis=2) \
             if self.v_cell.size else np.zeros((n, 0, 3))
+        if self._all_cells:
+            return P[:, :s.n_cells], A, P[:, self.slots], q, valves
         return (P[:, self.store_idx], A[:, self.store_idx], P[:, self.slots], q, valves)
 
 

@@ -21,9 +21,9 @@ from . import stepper as S
 from .discretise import System, breakpoints, check_memory, discretise, schedule_tables
 from ._jit import call_kept, record
 from .errors import SolverError
-from .network import Network
 from .kernels import assemble, cell_areas, kern_record, snapshot_rows
 from .linalg import check_threads, full_active, make_plan_for, make_work as make_lin_work
+from .network import Network
 from .results import EventTable, Recorder, Result
 from .schedules import JUMP_FRACTION, Function
 

@@ -1276,16 +1276,6 @@ def _newton(K, LP, LW, A, Wk, fo, io, st, ist, cnt, hc, hn, n_p, fresh, reinit, 
             # divergence: a node between dry channels, conductances ~1e-30)
             ist[IST.FAIL_WHERE] = 3
             return 3
-        if not fresh and it > 0 and kappa > 0.0:
-            # a kept matrix whose contraction cannot reach the tolerance in the tries
-            # left gives up now for a fresh one (as IDA's rate test): the hopeless tries
-            # were 100 of the 645 Newton iterations of the 64-cell channel at rtol 1e-4.
-            # (kappa = 0 asks for every iteration: tests/test_newton.py measures rates.)
-            # The prediction takes this try's contraction, not the damped crate.
-            r = min(1.0, nd / nold) if nold > 0.0 else 1.0
-            if nd * cfe * r ** (maxit - it) > kappa:
-                ist[IST.FAIL_WHERE] = 4
-                return 4
         nold = nd
     ist[IST.FAIL_WHERE] = 4
     return 4

@@ -84,38 +84,3 @@ def test_rate_grows_with_the_step_ratio(mid_fill):
     worst = [(_increments(mid_fill, hb, hb / r, 4)[1:] /
               _increments(mid_fill, hb, hb / r, 4)[:-1]).max() for r in (1.0, 1.15, 1.5, 2.0)]
     assert np.all(np.diff(worst) > 0), worst
-
-
-def test_a_kept_matrix_too_slow_for_the_tries_left_gives_up_early(mid_fill):
-    """A solve with a kept matrix whose measured contraction cannot bring the increment
-    under the tolerance in the tries left stops at its second iteration (code 4, and the
-    step retries with a fresh matrix) instead of running all four; with a tolerance the
-    contraction reaches only at the last try, it runs them and converges."""
-    stp = mid_fill
-    W, K = stp.work, stp.system.kern
-    n_p = stp.system.n_p
-    y0 = stp.y.copy()
-    hb = 2e-3
-    fo, io = stp.fo.copy(), stp.io.copy()
-    st, ist, cnt = stp.st.copy(), stp.ist.copy(), stp.cnt.copy()
-    W.P[:] = stp.pressures_ext(y0, stp.t)
-    W.Vhist[:] = stp.volumes
-    S._set_active(K, stp.act, W.P, io, ist)
-    S._set_scale(K, W, y0, stp.volumes, st[S.ST.ATOL_EFF], fo[S.FO.RTOL], n_p, False)
-    W.y[:] = y0
-    io[S.IO.MAXIT] = 1
-    S._newton(K, stp.plan, stp.lin, stp.act, W, fo, io, st, ist, cnt, hb / 1.3, hb / 1.3,
-              n_p, True, False, 1.0)                  # the matrix, kept (r = 1.3)
-    io[S.IO.MAXIT] = 12                               # (a kept matrix gets 4 at most)
-    out = {}
-    for kappa in (1e-12, 0.1):
-        fo[S.FO.KAPPA] = kappa
-        W.y[:] = y0
-        st[S.ST.CRATE] = 0.0
-        n0 = int(cnt[S.CNT.NEWTON])
-        code = S._newton(K, stp.plan, stp.lin, stp.act, W, fo, io, st, ist, cnt, hb, hb,
-                         n_p, False, False, 1.0)
-        out[kappa] = (code, int(cnt[S.CNT.NEWTON]) - n0)
-    assert out[1e-12] == (4, 2), out
-    # (increments 90, 12.4, 1.49, 0.18 at contraction ~0.13: under 0.1 only at the 4th)
-    assert out[0.1] == (0, 4), out

@@ -1081,8 +1081,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         run = {k: v for k, v in given.items() if v is not None}
     if run.get("t_end") is None:
         raise ValueError("simulate: give t_end (or a scene with run.t_end)")
-    t_end = run.pop("t_end")
-    t_end = float(t_end) if type(t_end) in (float, int) else to_si(t_end, "time", "t_end")
+    t_end = to_si(run.pop("t_end"), "time", "t_end")
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive finite time, got {t_end!r}")
     cells = run.get("cells", 64)
@@ -1109,8 +1108,7 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     stp.init(y0, 0.0)
     if pressure_scale is None:
         # the consistent start may reveal the scale (a pump's pressure into a dry channel)
-        y = stp.y
-        p_run = max(p_scale, -float(y.min()), float(y.max())) if y.size else p_scale
+        p_run = max(p_scale, float(np.max(np.abs(stp.y), initial=0.0)))
         if p_run > 0 and p_run != stp.p_scale:
             stp.set_pressure_scale(p_run)
     meta = result_meta(system, stored, float(stp.fo[FO.P_WET]))
@@ -1403,18 +1401,16 @@ class _Recording:
             if snaps:
                 series.update({k: np.array([d[k] for d in snaps]) for k in snaps[0]})
             series = {k: (v if k.startswith("beam/") else v[wanted]) for k, v in series.items()}
-        elif wanted.all():          # (every output a save: the batch as it is)
-            if saver is None:
-                self.record_rows(T, Y, V, B, series)
-                return
-        else:
-            series = {k: v[wanted] for k, v in series.items()}
         if not np.any(wanted):
             return
+        if not wanted.all():        # (every output a save: the batch as it is)
+            if beams is None:
+                series = {k: v[wanted] for k, v in series.items()}
+            T, Y, V, B = T[wanted], Y[wanted], V[wanted], B[wanted]
         if saver is not None:
-            saver.on_outputs(T[wanted], Y[wanted], V[wanted], B[wanted], series)
+            saver.on_outputs(T, Y, V, B, series)
         else:
-            self.record_rows(T[wanted], Y[wanted], V[wanted], B[wanted], series)
+            self.record_rows(T, Y, V, B, series)
 
     def done(self):
         if self.saver is not None:

@@ -9,8 +9,11 @@ coarse intervals of an event are kept as extra saved times; the others are dropp
 Events are known only after the step that found them, so a fine state waits until the
 run has passed it by ``window`` (and the events of that stretch are in) before it is
 kept or dropped: saved times still reach the recorder (and the HDF5 file) in order, a
-little later. At the end of the run, a stop or a failure, everything waiting is decided
-with the events found so far.
+little later. The stepper delivers each batch of outputs after the events found up to
+the time it reached, so the states of a batch older than ``window`` can be decided at
+once and only its last ``window`` has to wait (copied); below ``DEFER_BYTES`` of
+waiting states they all wait, to be recorded in one call. At the end of the run, a stop or a failure,
+everything waiting is decided with the events found so far.
 """
 
 from __future__ import annotations
@@ -28,6 +31,10 @@ EVENT_WINDOW = 2.0
 #: at most this many extra saves per save of the grid (a chattering valve would
 #: otherwise keep the whole fine grid)
 MAX_EXTRA = 2
+#: decided states are recorded at once only when the waiting ones (pressures and
+#: volumes) hold this many bytes; below it they wait with the rest, so a small run
+#: records its states in one call (each costs a snapshot and an append, ~50 us)
+DEFER_BYTES = 1 << 20
 
 
 def fine_times(save, refine=EVENT_REFINE) -> np.ndarray:
@@ -78,8 +85,6 @@ class EventSaver:
         self.window = float(window)
         self.left = int(max_extra)
         self.pending = []          # batches waiting: (T, is_save, Y, V, B, series)
-        self.batch_end = None      # reached time during the current batch of outputs
-        self.known = -np.inf       # events before this time are all known
         self.last = -np.inf        # latest time taken (a batch delivered again is skipped)
         self.ev = np.zeros(0)
         self.kept = 0
@@ -90,15 +95,10 @@ class EventSaver:
 
     def on_outputs(self, T, Y, V, B, series):
         """Interpolated states at the times ``T`` (saves or fine times, increasing; the
-        arrays may be the stepper's buffer: what has to wait is copied)."""
-        reached = self.stp.t
-        if reached != self.batch_end:
-            # a new batch of outputs: the events of the previous batch have been read
-            # (the stepper reads events after delivering a batch's outputs)
-            if self.batch_end is not None:
-                self.known = self.batch_end
-            self.batch_end = reached
-            self.ev = np.sort(np.asarray(self.stp.events().time, float))
+        arrays may be the stepper's buffer: what has to wait is copied). The stepper has
+        delivered its events up to the time it reached (``.t``) before this batch."""
+        known = self.stp.t
+        self.ev = np.sort(np.asarray(self.stp.events().time, float))
         new = np.asarray(T, float) > self.last
         if np.any(new):
             if not np.all(new):
@@ -106,7 +106,7 @@ class EventSaver:
                 series = {k: v[new] for k, v in series.items()}
             self.pending.append((T, is_member(self.save, T), Y, V, B, series))
             self.last = float(T[-1])
-        self._flush(self.known)
+        self._flush(known)
 
     def finish(self):
         """Decide every waiting state with the events found so far (end of a run)."""
@@ -135,6 +135,8 @@ class EventSaver:
         # times increase, so the decided states are a prefix
         n = T.size if known == np.inf else int(np.searchsorted(T + self.window, known,
                                                                side="right"))
+        if n < T.size and Y.nbytes + V.nbytes < DEFER_BYTES:
+            n = 0       # a short stretch waits whole: one record (snapshot, append) for it
         extra = ~is_save[:n] & self._near_event(T[:n])
         cand = np.flatnonzero(extra)
         extra[cand[self.left:]] = False      # the budget goes to the earliest

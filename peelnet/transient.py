@@ -715,7 +715,8 @@ class Stepper:
         ``on_budget(stepper)`` is called every ``steps_per_call`` steps (progress bars,
         wall-time budgets); returning ``False`` stops the run with status ``BUDGET``.
         ``on_outputs(T, Y, V, B, Q)`` receives the interpolated outputs in batches, in
-        time order, one row per output: times, pressures, booked cell volumes, boundary
+        time order, each batch after the events found up to the reached time, one row
+        per output: times, pressures, booked cell volumes, boundary
         volumes and boundary flows (the time derivative of the boundary volumes'
         interpolant, m^3/s; NaN where there is none). A batch interrupted inside the
         callback is delivered again (whole) by the next :meth:`_drain_outputs`, so the
@@ -734,11 +735,12 @@ class Stepper:
             if status == S.NEED_BC:
                 self._supply_bc()
                 continue
+            # events first: a batch's outputs are delivered with every event up to the
+            # reached time known (the event saver decides its rows at once)
+            self._drain_events()
             self._drain_outputs(on_outputs)
             if status in (S.EVENTS_FULL, S.OUT_FULL):
-                self._drain_events()
                 continue
-            self._drain_events()
             if status == S.BUDGET:
                 if on_budget is not None and on_budget(self) is False:
                     return status
@@ -1141,8 +1143,8 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         res = _finish(stp, rec, status_text, t_wall0)
     except KeyboardInterrupt as exc:
         try:
-            stp._drain_outputs(on_outputs)      # saves already interpolated, not yet kept
             stp._drain_events()
+            stp._drain_outputs(on_outputs)      # saves already interpolated, not yet kept
         finally:
             saves_done()
             _record_reached(stp, rec, record)

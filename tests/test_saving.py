@@ -105,3 +105,54 @@ def test_scene_count_grid_is_refined_unless_the_scene_says_not():
     assert kept.t.size == 13 and len(kept.events) >= 1
     more = pn.simulate(sc.network, 1.2, cells=16, save_at=times, event_saves=True)
     assert more.t.size > 13
+
+
+def _offline_kept(save, events, t_end):
+    """The saved times the event saver's rule gives, decided on the whole run at once:
+    the grid, plus the fine times within the window of an event, the earliest
+    ``MAX_EXTRA`` per grid save."""
+    fine = fine_times(save)
+    window = EVENT_WINDOW * t_end / (save.size - 1)
+    ev = np.asarray(events, float)
+    near = np.min(np.abs(fine[:, None] - ev[None, :]), axis=1) <= window if ev.size else \
+        np.zeros(fine.size, bool)
+    extra = fine[near][:MAX_EXTRA * save.size]
+    return np.union1d(save, extra)
+
+
+@pytest.mark.parametrize("case", ["ring", "sixty fronts"])
+@pytest.mark.parametrize("buffer_rows", [None, 7])
+def test_kept_times_are_the_rule_decided_on_the_whole_run(case, buffer_rows, monkeypatch):
+    """Batch by batch, with a batch's events delivered before its outputs, the saver
+    keeps exactly what its rule keeps when decided on the whole run at once (the same
+    times and the same numbers as a run saving the whole fine grid) -- also with an
+    output buffer of 7 rows, i.e. a batch every few steps, so that events fall just
+    after batch ends."""
+    if buffer_rows is not None:
+        import peelnet.stepper as S
+
+        plain = S.make_out
+        monkeypatch.setattr(S, "make_out", lambda times, n_p, n_cells, n_bnd: plain(
+            times, n_p, n_cells, n_bnd, budget_floats=buffer_rows * (2 * n_p + n_bnd + 1)))
+    if case == "ring":
+        net, t_end, kw = ring(pn.Piecewise([0.0, 0.2, 0.4], [0.0, 3e5, 0.0])), 0.6, \
+            dict(cells=24, initial="steady")
+    else:
+        net = pn.Network()
+        net.add_inlet("in", pressure=30e3)
+        for k in range(60):
+            net.add_junction(f"e{k}")
+            net.add_channel(f"c{k}", "in", f"e{k}", length=1e-3 + 2e-3 * k / 59, **CH)
+        t_end, kw = 5e-3, dict(cells=8)
+    ev = pn.simulate(net, t_end, event_saves=True, **kw)
+    save = np.linspace(0.0, t_end, 101)
+    every = pn.simulate(net, t_end, event_saves=False,
+                        save_at=np.union1d(save, fine_times(save)), **kw)
+    assert ev.stats["steps"] == every.stats["steps"]
+    np.testing.assert_array_equal(ev.events.time, every.events.time)
+    want = _offline_kept(save, every.events.time, t_end)
+    assert want.size > save.size                       # the rule keeps extra times
+    np.testing.assert_array_equal(ev.t, want)
+    rows = np.isin(every.t, want)
+    np.testing.assert_array_equal(ev.p_cells, every.p_cells[rows])
+    np.testing.assert_array_equal(ev.node_p, every.node_p[rows])

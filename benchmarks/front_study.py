@@ -37,9 +37,50 @@ method's own cells at t_end (pbar: exact cell averages; cells beyond the method'
 are dry, p = 0, and any exact fluid beyond it counts too).  Front: ``|s_h - z_f| / L``.
 Mass: ``|V(t_end) - V(t0) - Q| / V(t_end)``.
 
-    OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/front_study.py [--quick]
+Round 2 (``LandauV``, ``MultiFit``, ``StepCase``):
 
-Writes ``benchmarks/results/front_study.json`` and ``front_study.png``.
+* ``landau-v`` -- the Landau map above with the interior face flux written in the
+  velocity potential, ``q = a p(v_f) (v_i - v_{i+1}) / dz``, ``v_f`` linear between the
+  cell centres and the ALE face area ``a p(v_f)`` (v is smooth, linear at the front;
+  the Kirchhoff difference of ``Phi ~ d^(4/3)`` is not), centre values from the cell means
+  by the ``p ~ d^(1/3)`` factor, the two-cell front fit (its inner face flux taken from
+  the fit itself, ``q = a p v_d``), ``ds/dt = b_1 / w_f``.  Ablations, one switch each
+  (``LandauV`` options): Kirchhoff interior flux; no mean-to-centre correction; an exact
+  per-cell inversion ``mean p(v_c + g t) = pbar`` (``points="vmean"``); 1-cell linear
+  front model; 3-cell cubic fit; 3-cell least-squares quadratic; the last 3 xi-cells
+  geometrically graded (x0.6).  Tight rtol 1e-10 (``--tight-v``): at 1e-8 the time error
+  floors the L1 at ~1.5e-7 from 128 cells on.
+* Case 2, *stepped inlet* (not steady in xi): the same channel, 30 kPa stepped to 60 kPa
+  at t_end/3 (front at 0.46 L), run until the front is at 0.8 L.  Reference: landau-v at
+  ``--step-ref`` cells (512) at rtol 1e-10, checked against itself at half the cells and
+  against peelnet's uniform mesh at 2048 cells (rtol 1e-8, compared on the reference's
+  cells); cell averages of the reference on a coarser mesh from a PCHIP of its cumulative
+  volume (error 3e-8 at 32-64 cells, measured on case 1).  Uniform mesh vs landau-v.
+* Case 3, *exact tree* (``TreeCase``, ``TreeV``; thin law): a parent (r, a, L/3) splitting
+  into two children (r/2, a/2, 2L/3), run until the path front is at 0.8 L, parent +
+  child cells 8 + 16 (+ 16), 16 + 32, 32 + 64.  Parent phase: landau-v on the parent until
+  its front reaches the junction (event).  Nucleation rule: the parent's cells freeze as a
+  fixed mesh; each child gets a front at ``eps`` x (a parent cell) (default 1e-2; 1e-4 and
+  0.1 as variants) holding ``v = g d`` with the parent's front speed g, its volume taken
+  from the parent's last cell.  Then one composite path: fixed parent cells + mapped child
+  cells, the same v-flux across the junction, 2-cell front fit in the child.  The two
+  children are simulated as one branch with twice a child's area and flux (exact for the
+  symmetric tree).  Against peelnet's uniform mesh on the real three-channel network.
+* The exact cell averages now integrate each cell clipped at the exact front in
+  ``u = (z_f - z)^(1/3)`` (1e-11); the first study's plain 32-point Gauss-Legendre was off
+  by up to 7e-6 in L1 with the front inside a cell (so its figures moved by <= that).
+  ``UMAX`` is 0.8 (60 kPa: u = 0.64); the fits still check to 1e-14; ``law(thin=True)``
+  is the thin-gap law; arguments of the fits are clipped to their domains (only
+  out-of-range Newton iterates reach the clip, which had overflowed before).
+
+    OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/front_study.py [--quick]
+        [--tight 1e-8] [--tight-v 1e-10] [--no-step] [--step-ref 512] [--no-tree]
+
+``--quick`` (~1.5 min): cells 16..64, methods uniform / landau / frontcell / landau-v, the
+step case with a 128-cell reference and no uniform check, the tree at 8 + 16 cells only.
+Full run ~6 min.
+Writes ``benchmarks/results/front_study.json`` (the command is recorded in it) and
+``front_study.png``.
 """
 
 from __future__ import annotations
@@ -72,7 +113,7 @@ L, R, A, MU, P0 = (CHANNEL[k] for k in ("L", "r", "a", "mu", "p0"))
 ALPHA = A / (math.pi * R * R)          # u = ALPHA p
 KC = math.pi * R ** 4 / (8.0 * MU)     # K = KC G(u)
 KV = KC / A                            # v = KV H(u)
-UMAX = 0.6                             # fits cover u <= UMAX (the inlet: u = 0.32)
+UMAX = 0.8                             # fits cover u <= UMAX (inlet: u = 0.32; 60 kPa: 0.64)
 
 
 # ======================================================================================
@@ -84,13 +125,17 @@ class Law:
     mean of u over a cell with v linear in distance, omega = zeta at its inner face) and
     its inverse. All smooth: fitted by Chebyshev series."""
 
-    def __init__(self, deg=28):
+    def __init__(self, deg=28, thin=False):
+        # thin=True: the thin-gap law G = u^3/6 (H = u^3/18, zeta = u exactly)
+        self.thin = thin
+        self.G = (lambda u: np.asarray(u, float) ** 3 / 6.0) if thin else G_u
+        G = self.G
         xg, wg = np.polynomial.legendre.leggauss(40)
         xg, wg = 0.5 * (xg + 1), 0.5 * wg
 
         def H(u):
             u = np.atleast_1d(u)
-            g = G_u((u[:, None] * xg[None, :]).ravel()).reshape(u.size, xg.size)
+            g = G((u[:, None] * xg[None, :]).ravel()).reshape(u.size, xg.size)
             return (g / xg[None, :] * wg).sum(axis=1)
 
         self.H = H
@@ -106,6 +151,7 @@ class Law:
         ub = (self._u_of_z(om[:, None] * yg[None, :]) * 3 * yg ** 2 * wy).sum(axis=1)
         self._ubar = C.Chebyshev.fit(om, ub, deg, domain=[0, self.zmax])
         self._om_of_ub = C.Chebyshev.fit(ub, om, deg, domain=[0, float(ub[-1])])
+        self.ubmax = float(ub[-1])
         err2 = np.max(np.abs(self._om_of_ub(ub) - om)) / self.zmax
         self.fit_errors = dict(u_of_zeta=float(err1), omega_of_ubar=float(err2))
         assert err1 < 1e-12 and err2 < 1e-12, self.fit_errors
@@ -122,30 +168,31 @@ class Law:
         return np.cbrt(18.0 * np.maximum(v, 0.0) / KV)
 
     def p_of_zeta(self, z):
-        return self._u_of_z(z) / ALPHA
+        # clipped to the fit's domain (only out-of-range Newton iterates reach the clip)
+        return self._u_of_z(np.clip(z, 0.0, self.zmax)) / ALPHA
 
     def phi(self, p):
         """Kirchhoff potential ``int_0^p K`` (Pa m^3/s... : q = -dphi/dz)."""
-        return (KC / ALPHA) * I_u(ALPHA * np.maximum(np.asarray(p, float), 0.0))
+        u = ALPHA * np.maximum(np.asarray(p, float), 0.0)
+        return (KC / ALPHA) * (u ** 4 / 24.0 if self.thin else I_u(u))
 
     # the front cell (v linear in the distance d to the front)
     def omega_of_pbar(self, pbar):
         """``omega`` (zeta at the inner face) of a front cell of mean pressure ``pbar``."""
-        return self._om_of_ub(ALPHA * np.maximum(pbar, 0.0))
+        return self._om_of_ub(np.clip(ALPHA * np.asarray(pbar, float), 0.0, self.ubmax))
 
     def mean_within(self, omega, x):
         """Mean pressure over the part ``d < x delta`` (0 < x <= 1) of a front cell."""
         return self._ubar(omega * np.cbrt(x)) / ALPHA
 
 
-LAW = None
+LAW = {}
 
 
-def law():
-    global LAW
-    if LAW is None:
-        LAW = Law()
-    return LAW
+def law(thin=False):
+    if thin not in LAW:
+        LAW[thin] = Law(thin=thin)
+    return LAW[thin]
 
 
 _YG, _WY = np.polynomial.legendre.leggauss(12)
@@ -167,8 +214,8 @@ class FrontFit:
     def _p_dp(self, v):
         """p(v) and dp/dv = a p / K."""
         z = self.lw.zeta_of_v(v)
-        u = self.lw._u_of_z(z)
-        g = G_u(np.maximum(u, 1e-300).ravel()).reshape(u.shape)
+        u = self.lw._u_of_z(np.clip(z, 0.0, self.lw.zmax))
+        g = self.lw.G(np.maximum(u, 1e-300).ravel()).reshape(u.shape)
         return u / ALPHA, A * (u / ALPHA) / (KC * np.maximum(g, 1e-300))
 
     def _nodes(self, delta, hn):
@@ -235,30 +282,52 @@ class Case:
         self.t_end = float((0.8 * L / self.ref.eta_f) ** 2)
         self.zf = float(self.ref.front(self.t_end))
 
+    def cell_average(self, edges, t, nq=48):
+        """Exact cell averages, accurate to ~1e-11 (round 2; the first study used plain
+        32-point Gauss-Legendre, whose error with the front inside a cell is up to 7e-6
+        of the L1 norm): each cell is clipped at the exact front and integrated in
+        ``u = (z_f - z)^(1/3)``, in which ``p ~ u`` is smooth."""
+        x, wq = np.polynomial.legendre.leggauss(nq)
+        x, wq = 0.5 * (x + 1.0), 0.5 * wq
+        e = np.asarray(edges, float)
+        zf = float(self.ref.front(t))
+        a, b = np.minimum(e[:-1], zf), np.minimum(e[1:], zf)
+        u1, u2 = np.cbrt(zf - a), np.cbrt(zf - b)
+        u = u2[:, None] + (u1 - u2)[:, None] * x[None, :]
+        z = np.clip(zf - u ** 3, 0.0, zf)
+        integ = (self.ref.pressure(z, t) * 3.0 * u ** 2 * wq[None, :]).sum(axis=1) * (u1 - u2)
+        return integ / np.diff(e)
+
     def l1(self, edges, p, s_h=None, t=None):
         """L1 of cell values ``p`` on ``edges`` against exact cell averages; with the
         method's front ``s_h`` below the exact one, the exact fluid in [s_h, z_f] counts
         too (the method says p = 0 there)."""
         t = self.t_end if t is None else t
-        pbar = self.ref.cell_average(edges, t, sub=32)
+        pbar = self.cell_average(edges, t)
         err = float(np.sum(np.abs(p - pbar) * np.diff(edges)))
         zf = float(self.ref.front(t))
         top = edges[-1] if s_h is None else s_h
         if top < zf:
-            e = np.linspace(top, zf, 65)
-            err += float(np.sum(self.ref.cell_average(e, t, sub=32) * np.diff(e)))
+            e = np.array([top, zf])
+            err += float(np.sum(self.cell_average(e, t) * np.diff(e)))
         return err / (P0 * zf)
 
     def volumes(self, edges, t):
         """Exact volumes ``a int p`` of the cells ``edges`` at time ``t``."""
-        return A * self.ref.cell_average(edges, t, sub=32) * np.diff(edges)
+        return A * self.cell_average(edges, t) * np.diff(edges)
 
 
 # ======================================================================================
 # method 1: uniform mesh (peelnet)
 # ======================================================================================
-def run_uniform(case, n, rtol):
+def run_uniform(case, n, rtol, p2=None):
     net, _ = channel_case()
+    if p2 is not None:                    # the step case: rebuild with a Step schedule
+        c = CHANNEL
+        net = pn.Network(viscosity=c["mu"], contact_gap=c["contact_gap"])
+        net.add_inlet("in", pressure=pn.Step(case.t1, p2, initial=c["p0"]))
+        net.add_junction("end")
+        net.add_channel("c", "in", "end", length=c["L"], radius=c["r"], compliance=c["a"])
     t0 = time.perf_counter()
     res = pn.simulate(net, case.t_end, cells=n, rtol=rtol, save_at=[case.t_end])
     wall = time.perf_counter() - t0
@@ -267,7 +336,8 @@ def run_uniform(case, n, rtol):
     s_h = float(res.front("c")[-1])
     return dict(l1=case.l1(edges, p), front=s_h, front_err=abs(s_h - case.zf) / L,
                 steps=int(res.stats["steps"]), wall=wall,
-                mass_err=float(res.mass_balance_error()), rhs=int(res.stats["residuals"]))
+                mass_err=float(res.mass_balance_error()), rhs=int(res.stats["residuals"]),
+                _p=p)
 
 
 # ======================================================================================
@@ -392,6 +462,501 @@ class Landau:
                     mass_err=float(abs(vol - vol0 - y[n + 1]) / vol), rhs=int(sol.nfev),
                     jac=int(sol.njev), lu=int(sol.nlu), t0=t0,
                     min_cell=float(w.min()), max_cell=float(w.max()))
+
+
+# ======================================================================================
+# method 2b (round 2): Landau map with the flux in the velocity potential
+# ======================================================================================
+class MultiFit:
+    """K-cell front reconstruction ``v(x) = sum_{k=1..P} b_k x^k`` (``x = d / w_f``, d the
+    distance to the front, w_f the front-cell width) matched to the means of ``p(v)``
+    over the last K cells: exactly (Newton) when P == K, by Gauss-Newton least squares on
+    the relative residuals when P < K. Means are exact for the model (Gauss-Legendre in
+    ``d = w_f y^3`` on the front cell, where p ~ d^(1/3); plain GL on the others)."""
+
+    def __init__(self, lw, K, P, nq=12):
+        self.lw, self.K, self.P = lw, K, P
+        yg, wy = np.polynomial.legendre.leggauss(nq)
+        self.yg, self.wy = 0.5 * (yg + 1.0), 0.5 * wy
+        self.b = None
+        self.ff = FrontFit(lw)                # p(v), dp/dv
+        self.cond = 0.0
+
+    def nodes(self, X):
+        yg, wy = self.yg, self.wy
+        xs = [X[1] * yg ** 3]
+        ws = [3.0 * yg ** 2 * wy]
+        for k in range(1, self.K):
+            xs.append(X[k] + (X[k + 1] - X[k]) * yg)
+            ws.append(wy)
+        return np.array(xs), np.array(ws)
+
+    def v(self, b, x):
+        return np.maximum(sum(b[k] * x ** (k + 1) for k in range(b.size)), 0.0)
+
+    def dv(self, b, x):
+        return sum((k + 1) * b[k] * x ** k for k in range(b.size))
+
+    def p(self, b, x):
+        return self.lw.p_of_zeta(self.lw.zeta_of_v(self.v(b, x)))
+
+    def fit(self, pb, X, guess_b1):
+        """``pb``: cell means from the front outward (K), ``X``: their faces in x units."""
+        P = self.P
+        xs, ws = self.nodes(X)
+        B = np.stack([xs ** (k + 1) for k in range(P)], axis=-1)      # (K, nq, P)
+        b = self.b
+        if b is None or b.size != P or not np.all(np.isfinite(b)) or b[0] <= 0:
+            b = np.r_[guess_b1, np.zeros(P - 1)]
+        scale = 1.0 / pb if P < self.K else np.ones(self.K)
+        xm = np.linspace(0.0, X[-1], 9)
+        for it in range(40):
+            vv = np.maximum(B @ b, 0.0)
+            p, dp = self.ff._p_dp(vv)
+            r = ((p * ws).sum(axis=1) - pb) * scale
+            J = (dp[..., None] * B * ws[..., None]).sum(axis=1) * scale[:, None]
+            if P == self.K:
+                db = np.linalg.solve(J, -r)
+            else:
+                db = np.linalg.lstsq(J, -r, rcond=None)[0]
+            lam = 1.0
+            while lam > 1e-3:
+                bt = b + lam * db
+                if bt[0] > 0 and np.all(self.dv(bt, xm) > 0):
+                    break
+                lam *= 0.5
+            b = b + lam * db
+            if np.all(np.abs(lam * db) <= 1e-13 * abs(b[0]) + 1e-300):
+                break
+        self.b = b
+        return b
+
+
+class LandauV(Landau):
+    """Round-2 Landau variants (same states and ALE fluxes as :class:`Landau`).
+
+    Options (each an ablation switch):
+
+    * ``flux="v"``: interior face flux in the velocity potential, ``q = a p(v_f) (v_i -
+      v_{i+1}) / dz`` with ``v_f`` linearly interpolated between centres (v is smooth and
+      linear at the front; the Kirchhoff difference of ``Phi ~ d^(4/3)`` is not), and the
+      ALE face area ``a p(v_f)``; ``"kirchhoff"``: the first study's.
+    * ``points="vmean"``: centre values of v from the cell means by an exact inversion
+      of ``mean over the cell of p(v_c + g t) = pbar`` (g: the central-difference slope of
+      v, two sweeps); ``"ratio"``: the first study's ``p ~ d^(1/3)`` mean-to-centre
+      factor; ``"none"``: centre value = mean.
+    * ``fit=(K, P)``: front reconstruction over the last K cells with P coefficients
+      (:class:`MultiFit`); faces inside it use the fit exactly (q = a p v_d); front speed
+      ``ds/dt = v_d(0) = b_1 / w_f``.
+    * ``fgrade=(m, rho)``: the last m xi-cells geometrically smaller (widths h rho^k,
+      k = 1..m, the front cell smallest), the rest uniform.
+    * ``pin``: inlet pressure, a float or ``(t_switch, p_before, p_after)``.
+    """
+
+    def __init__(self, n, flux="v", points="vmean", fit=(2, 2), fgrade=None, sweeps=2,
+                 pin=P0, thin=False):
+        self.n, self.flux, self.points, self.sweeps = n, flux, points, sweeps
+        self.K, self.P = fit
+        self.fgrade = fgrade
+        self.law = lw = law(thin)
+        self.mf = MultiFit(lw, self.K, self.P)
+        self.ff = self.mf.ff
+        self.set_inlet(pin if np.isscalar(pin) else pin[1])
+        self.pin_sched = pin
+        if fgrade is None:
+            dZ = np.full(n, 1.0 / n)
+        else:
+            m, rho = fgrade
+            wts = np.r_[np.ones(n - m), rho ** np.arange(1, m + 1)]
+            dZ = wts / wts.sum()
+        self.dZ = dZ
+        self.Z = np.r_[0.0, np.cumsum(dZ)]
+        self.Z[-1] = 1.0
+        self.zc = 0.5 * (self.Z[1:] + self.Z[:-1])
+        self.xif = self.Z[1:-1]
+        self.grade = None
+        dfa = 1.0 - self.Z                         # distances to the front (units of s)
+        d1, d2 = dfa[1:], dfa[:-1]
+        dcen = 1.0 - self.zc
+        self.ratio_all = np.cbrt(dcen) / (0.75 * (d2 ** (4 / 3) - d1 ** (4 / 3)) / (d2 - d1))
+        yg, wy = np.polynomial.legendre.leggauss(8)
+        self.tq, self.wq = 0.5 * yg, 0.5 * wy      # t in [-1/2, 1/2] (cell widths)
+
+    def set_inlet(self, p):
+        self.pin = float(p)
+        self.phi0 = float(self.law.phi(p))
+        self.vin = float(self.law.v_of_p(p))
+
+    def p_of_v(self, v):
+        return self.law.p_of_zeta(self.law.zeta_of_v(v))
+
+    def rhs(self, t, y):
+        n, K, lw = self.n, self.K, self.law
+        s = y[n]
+        w = s * self.dZ
+        pbar = y[:n] / (A * w)
+        # --- front reconstruction over the last K cells (from the front outward)
+        wf = w[-1]
+        X = np.r_[0.0, np.cumsum(w[::-1][:K])] / wf
+        om = lw.omega_of_pbar(pbar[-1])
+        mf = self.mf
+        b = mf.fit(pbar[::-1][:K].copy(), X, KV * float(om) ** 3 / 18.0)
+        sd = b[0] / wf
+        xc_fit = 0.5 * (X[1:] + X[:-1])
+        vc = np.empty(n)
+        vc[n - K:] = mf.v(b, xc_fit)[::-1]
+        m = n - K                                  # cells 0..m-1: interior treatment
+        zc = s * self.zc
+        if self.points == "none":
+            vc[:m] = lw.v_of_p(pbar[:m])
+        else:
+            vc[:m] = lw.v_of_p(pbar[:m] * self.ratio_all[:m])
+            if self.points == "vmean" and m > 0:
+                zz = np.r_[0.0, zc]
+                for _ in range(self.sweeps):
+                    vv = np.r_[self.vin, vc]
+                    g = (vv[2:m + 2] - vv[0:m]) / (zz[2:m + 2] - zz[0:m])
+                    for _it in range(2):
+                        nod = vc[:m, None] + g[:, None] * w[:m, None] * self.tq[None, :]
+                        p, dp = self.ff._p_dp(np.maximum(nod, 0.0))
+                        f = (p * self.wq).sum(axis=1) - pbar[:m]
+                        fp = (dp * self.wq).sum(axis=1)
+                        vc[:m] -= f / np.maximum(fp, 1e-300)
+        vc = np.maximum(vc, 0.0)
+        pc = self.p_of_v(vc)
+        # --- fluxes (+z) at faces 0..n (0: inlet, n: front)
+        q = np.empty(n + 1)
+        q[0] = (self.phi0 - float(lw.phi(pc[0]))) / zc[0]
+        zf = s * self.xif
+        lam = (zf - zc[:-1]) / (zc[1:] - zc[:-1])
+        vf = (1 - lam) * vc[:-1] + lam * vc[1:]
+        pf = self.p_of_v(vf)
+        if self.flux == "v":
+            q[1:n] = A * pf * (vc[:-1] - vc[1:]) / (zc[1:] - zc[:-1])
+        else:
+            ph = lw.phi(pc)
+            q[1:n] = (ph[:-1] - ph[1:]) / (zc[1:] - zc[:-1])
+        # faces inside the fit region: the fit itself
+        if K > 1:
+            xfit = X[1:K]                          # faces between fit cells, from the front
+            pfit = mf.p(b, xfit)
+            qfit = A * pfit * mf.dv(b, xfit) / wf
+            q[n - 1:n - K:-1] = qfit
+            pf[n - 2:n - K - 1:-1] = pfit
+        q[n] = 0.0
+        F = q.copy()
+        F[1:n] -= A * pf * self.xif * sd
+        dy = np.empty(n + 2)
+        dy[:n] = F[:-1] - F[1:]
+        dy[n] = sd
+        dy[n + 1] = q[0]
+        return dy
+
+    def sparsity(self):
+        n, K = self.n, self.K
+        bw = 2 * self.sweeps + 2
+        S = lil_matrix((n + 2, n + 2))
+        for i in range(n):
+            for j in list(range(i - bw, i + bw + 1)) + list(range(n - K - 1, n + 1)):
+                if 0 <= j < n + 1:
+                    S[i, j] = 1
+        S[n, list(range(max(n - K, 0), n + 1))] = 1
+        S[n + 1, list(range(0, min(bw + 1, n))) + list(range(max(n - K, 0), n + 1))] = 1
+        return S.tocsr()
+
+    def run(self, case, rtol, t0_rel=1e-6, method="BDF", stop_at=None):
+        """Integrate ``case`` (segments of constant inlet pressure: ``case.segments``,
+        default one segment at P0 to ``case.t_end``) from the exact similarity profile at
+        ``t0``; ``stop_at``: stop when the front reaches it (a terminal event)."""
+        t = getattr(case, "t0", None) or t0_rel * case.t_end
+        segs = getattr(case, "segments", None) or [(case.t_end, P0)]
+        y = self.y0(case, t)
+        y0 = y.copy()
+        n = self.n
+        atol = np.r_[rtol * A * P0 * L * self.dZ, rtol * L, rtol * A * P0 * L]
+        stats = dict(steps=0, rhs=0, jac=0, lu=0)
+        ev = None
+        if stop_at is not None:
+            def ev(t, yy):
+                return yy[n] - stop_at
+            ev.terminal, ev.direction = True, 1
+        w0 = time.perf_counter()
+        for tb, pin in segs:
+            if tb <= t:
+                continue
+            self.set_inlet(pin)
+            self.mf.b = None
+            sol = solve(self.rhs, (t, tb), y, method=method, rtol=rtol, atol=atol,
+                        jac_sparsity=self.sparsity(), t_eval=[tb], events=ev)
+            if not sol.success:
+                raise RuntimeError(sol.message)
+            stats["steps"] += sol.n_steps
+            stats["rhs"] += sol.nfev
+            stats["jac"] += sol.njev
+            stats["lu"] += sol.nlu
+            if ev is not None and sol.t_events[0].size:
+                t, y = float(sol.t_events[0][0]), sol.y_events[0][0]
+                break
+            t, y = tb, sol.y[:, -1]
+        wall = time.perf_counter() - w0
+        s = y[n]
+        w = s * self.dZ
+        pbar = y[:n] / (A * w)
+        edges = s * self.Z
+        vol, vol0 = y[:n].sum(), y0[:n].sum()
+        out = dict(front=float(s), steps=stats["steps"], wall=wall,
+                   mass_err=float(abs(vol - vol0 - y[n + 1]) / vol), rhs=stats["rhs"],
+                   jac=stats["jac"], lu=stats["lu"], t0=getattr(case, "t0", None) or t0_rel * case.t_end,
+                   t_final=t, min_cell=float(w.min()), max_cell=float(w.max()))
+        if stop_at is None:
+            out.update(l1=case.l1(edges, pbar, s_h=s), front_err=abs(s - case.zf) / L)
+        out["_state"] = (edges, pbar)
+        out["_y"], out["_vol0"] = y, vol0
+        return out
+
+
+# ======================================================================================
+# case 2 (round 2): the inlet pressure stepped (not self-similar)
+# ======================================================================================
+class StepCase:
+    """Dry full-law channel (same as :class:`Case`), inlet 30 kPa stepped to 60 kPa at
+    ``t1 = t_end(30 kPa) / 3`` (front at 0.46 L), run until the front is at 0.8 L
+    (``t2``, from the reference). No exact solution: the reference is the recommended
+    Landau scheme at ``n_ref`` cells (rtol 1e-10); the uniform peelnet mesh at
+    ``n_uni`` cells (rtol 1e-8) is an independent check of it. Reference cell averages
+    on any mesh: differences of a monotone cubic (PCHIP) interpolant of the reference
+    cumulative volume ``M(z) = int_0^z p``."""
+
+    def __init__(self, n_ref=1024, n_uni=4096, p2=60e3, log=print):
+        from scipy.interpolate import PchipInterpolator
+
+        base = self._sim = Case()
+        self.ref = base.ref                       # the start (t0 < t1) is self-similar
+        self.p1, self.p2 = P0, p2
+        self.t1 = base.t_end / 3.0
+        self.t0 = 1e-6 * base.t_end
+        self.segments = [(self.t1, P0), (10.0 * base.t_end, p2)]
+        w0 = time.perf_counter()
+        r = LandauV(n_ref, points="ratio").run(self, 1e-10, stop_at=0.8 * L)
+        self.t_end = r["t_final"]
+        self.segments = [(self.t1, P0), (self.t_end, p2)]
+        self.zf = r["front"]
+        edges, pbar = r["_state"]
+        self.ref_info = dict(method=f"landau-v {n_ref} cells, rtol 1e-10",
+                             steps=r["steps"], wall=time.perf_counter() - w0,
+                             t1=self.t1, t_end=self.t_end, z_f=self.zf, p1=P0, p2=p2)
+        self._M = PchipInterpolator(edges, np.r_[0.0, np.cumsum(pbar * np.diff(edges))])
+        self._edges = edges
+        # independent check: peelnet uniform mesh
+        if n_uni:
+            # compared on the reference's own (coarser) cells: the reference's PCHIP is
+            # only accurate for meshes coarser than itself (measured on the similarity
+            # case: 3e-8 at 32-64 cells, but 7.5e-5 spurious for a 1024-cell mesh)
+            w0 = time.perf_counter()
+            ru = run_uniform(self, n_uni, 1e-8, p2=p2)
+            eu = np.linspace(0.0, L, n_uni + 1)
+            Mu = PchipInterpolator(eu, np.r_[0.0, np.cumsum(ru["_p"] * np.diff(eu))])
+            pu = np.diff(Mu(edges)) / np.diff(edges)
+            extra = float(Mu(L) - Mu(edges[-1]))
+            self.ref_info.update(uniform_check=dict(
+                cells=n_uni, rtol=1e-8,
+                l1_on_reference_cells=float((np.sum(np.abs(pu - pbar) * np.diff(edges))
+                                             + extra) / (p2 * self.zf)),
+                front_err_res_front=ru["front_err"], steps=ru["steps"],
+                wall=time.perf_counter() - w0))
+        # and the reference against half its cells (self-convergence)
+        rh = LandauV(n_ref // 2, points="ratio").run(self, 1e-10)
+        self.ref_info.update(half_cells=dict(cells=n_ref // 2, l1=rh["l1"],
+                                             front_err=rh["front_err"]))
+        log(f"step case reference: {self.ref_info}")
+
+    def cell_average(self, edges, t=None):
+        e = np.clip(np.asarray(edges, float), 0.0, self._edges[-1])
+        return np.diff(self._M(e)) / np.diff(np.asarray(edges, float))
+
+    def l1(self, edges, p, s_h=None, t=None):
+        pbar = self.cell_average(edges)
+        err = float(np.sum(np.abs(p - pbar) * np.diff(edges)))
+        top = edges[-1] if s_h is None else s_h
+        if top < self.zf:
+            err += float(self._M(self.zf) - self._M(top))
+        return err / (self.p2 * self.zf)
+
+    def volumes(self, edges, t):
+        """Start volumes: the exact similarity profile at 30 kPa (t < t1)."""
+        return self._sim.volumes(edges, t)
+
+
+# ======================================================================================
+# case 3 (round 2): the exact tree, a front crossing a junction (thin law)
+# ======================================================================================
+class TreeCase(Case):
+    """Thin-gap law. A parent (r, a, length Lp = L/3) splits at a junction into two
+    children (r/2, a/2, length 2L/3 each); the single-channel similarity profile continues
+    into both children (same K/a, fluxes and areas halve), so the exact solution along a
+    path is :class:`Similarity` (``thin=True``). Run until the path front is at 0.8 L
+    (in the children). L1 and front error along a path, normalised as in :class:`Case`
+    (the two children are identical: the pair is simulated as one branch carrying twice
+    a child's area and flux -- exact for the symmetric tree and its symmetric scheme)."""
+
+    def __init__(self, frac_parent=1.0 / 3.0):
+        self.ref = Similarity(P0, R, A, MU, thin=True)
+        self.t_end = float((0.8 * L / self.ref.eta_f) ** 2)
+        self.zf = float(self.ref.front(self.t_end))
+        self.Lp = frac_parent * L
+
+
+class TreeV:
+    """Front crossing the junction with the landau-v scheme.
+
+    Phase 1: the parent alone, a Landau map with ``n_p`` cells (``LandauV``, thin law),
+    until its front reaches the junction (terminal event ``s = Lp``).
+    Nucleation (phase 1 -> 2): the parent's mapped cells freeze as a fixed uniform mesh
+    (they are exactly ``Lp / n_p`` at the event); each child gets a front at
+    ``s_c0 = eps * Lp / n_p`` with ``n_c`` mapped cells holding the near-front profile
+    ``v = g d`` continued from the parent (``g = b_1 / w_f``, the parent's front speed,
+    cell means of ``p(v)`` integrated exactly), and that volume is taken from the
+    parent's last cell (mass exact).
+    Phase 2: one composite path, fixed parent cells + mapped child cells on
+    ``[Lp, Lp + s_c]`` (ALE only on the child's faces), the same v-flux between centres
+    across the junction (K/a is continuous; the children's areas sum to the parent's),
+    the 2-cell front fit on the child's last cells, ``ds_c/dt = b_1 / w_f``."""
+
+    def __init__(self, n_p=8, n_c=16, eps=1e-4):
+        self.n_p, self.n_c, self.eps = n_p, n_c, eps
+        self.lw = law(True)
+        self.mf = MultiFit(self.lw, 2, 2)
+        self.ff = self.mf.ff
+        self.phi0 = float(self.lw.phi(P0))
+        self.vin = float(self.lw.v_of_p(P0))
+        self.Zc = np.linspace(0.0, 1.0, n_c + 1)
+
+    def p_of_v(self, v):
+        return self.lw.p_of_zeta(self.lw.zeta_of_v(v))
+
+    def geometry(self, s_c):
+        hp = self.Lp / self.n_p
+        edges = np.r_[np.linspace(0.0, self.Lp, self.n_p + 1), self.Lp + s_c * self.Zc[1:]]
+        return edges
+
+    def rhs(self, t, y):
+        n_p, n_c, lw, mf = self.n_p, self.n_c, self.lw, self.mf
+        N = n_p + n_c
+        s_c = y[N]
+        e = self.geometry(s_c)
+        w = np.diff(e)
+        pbar = y[:N] / (A * w)
+        zc = 0.5 * (e[1:] + e[:-1])
+        stot = e[-1]
+        wf = w[-1]
+        X = np.r_[0.0, w[-1], w[-1] + w[-2]] / wf
+        om = lw.omega_of_pbar(pbar[-1])
+        b = mf.fit(pbar[::-1][:2].copy(), X, KV * float(om) ** 3 / 18.0)
+        sd = b[0] / wf
+        d1, d2 = np.maximum(stot - e[1:N - 1], 1e-300), np.maximum(stot - e[:N - 2], 2e-300)
+        ratio = np.cbrt(stot - zc[:N - 2]) / (0.75 * (d2 ** (4 / 3) - d1 ** (4 / 3)) / (d2 - d1))
+        vc = np.empty(N)
+        vc[:N - 2] = lw.v_of_p(pbar[:N - 2] * ratio)
+        vc[N - 2:] = mf.v(b, 0.5 * (X[1:] + X[:-1]))[::-1]
+        pc = self.p_of_v(vc)
+        q = np.empty(N + 1)
+        q[0] = (self.phi0 - float(lw.phi(pc[0]))) / zc[0]
+        zf = e[1:-1]
+        lam = (zf - zc[:-1]) / (zc[1:] - zc[:-1])
+        vf = (1 - lam) * vc[:-1] + lam * vc[1:]
+        pf = self.p_of_v(vf)
+        q[1:N] = A * pf * (vc[:-1] - vc[1:]) / (zc[1:] - zc[:-1])
+        pfit = float(mf.p(b, X[1:2])[0])
+        q[N - 1] = A * pfit * float(mf.dv(b, X[1:2])[0]) / wf
+        pf[N - 2] = pfit
+        q[N] = 0.0
+        F = q.copy()
+        # face velocities: parent faces and the junction fixed, child faces Z s_c'
+        F[n_p + 1:N] -= A * pf[n_p:] * self.Zc[1:-1] * sd
+        dy = np.empty(N + 2)
+        dy[:N] = F[:-1] - F[1:]
+        dy[N] = sd
+        dy[N + 1] = q[0]
+        return dy
+
+    def sparsity(self):
+        N = self.n_p + self.n_c
+        S = lil_matrix((N + 2, N + 2))
+        for i in range(N):
+            for j in list(range(i - 3, i + 4)) + [N - 3, N - 2, N - 1, N]:
+                if 0 <= j < N + 1:
+                    S[i, j] = 1
+        S[N, [N - 2, N - 1, N]] = 1
+        S[N + 1, [0, 1, 2, N - 2, N - 1, N]] = 1
+        return S.tocsr()
+
+    def run(self, case, rtol):
+        self.Lp = case.Lp
+        n_p, n_c = self.n_p, self.n_c
+        w0 = time.perf_counter()
+        lv = LandauV(n_p, points="ratio", thin=True)
+        r1 = lv.run(case, rtol, stop_at=case.Lp)
+        y1, tJ = r1["_y"], r1["t_final"]
+        lv.rhs(tJ, y1)                                   # the parent's fit at the event
+        b = lv.mf.b
+        wpf = case.Lp / n_p
+        g = b[0] / wpf
+        s_c0 = self.eps * wpf
+        ec = s_c0 * self.Zc                              # child cells, from the junction
+        xg, wq = np.polynomial.legendre.leggauss(24)
+        xg, wq = 0.5 * (xg + 1.0), 0.5 * wq
+        da, db = s_c0 - ec[:-1], s_c0 - ec[1:]           # distances to the new front
+        u1, u2 = np.cbrt(da), np.cbrt(db)
+        uu = u2[:, None] + (u1 - u2)[:, None] * xg[None, :]
+        pm = (self.p_of_v(g * uu ** 3) * 3 * uu ** 2 * wq).sum(axis=1) * (u1 - u2)
+        m_c = A * pm                                     # A * int p over each child cell
+        m_p = y1[:n_p].copy()
+        m_p[-1] -= m_c.sum()
+        y = np.r_[m_p, m_c, s_c0, y1[n_p + 1]]
+        vol0 = r1["_vol0"]
+        N = n_p + n_c
+        atol = np.r_[rtol * A * P0 * L * np.full(N, 1.0 / N), rtol * L, rtol * A * P0 * L]
+        self.mf.b = None
+        sol = solve(self.rhs, (tJ, case.t_end), y, method="BDF", rtol=rtol, atol=atol,
+                    jac_sparsity=self.sparsity(), t_eval=[case.t_end])
+        if not sol.success:
+            raise RuntimeError(sol.message)
+        wall = time.perf_counter() - w0
+        y = sol.y[:, -1]
+        e = self.geometry(y[N])
+        pbar = y[:N] / (A * np.diff(e))
+        vol = y[:N].sum()
+        return dict(l1=case.l1(e, pbar, s_h=e[-1]), front=float(e[-1]),
+                    front_err=abs(e[-1] - case.zf) / L, steps=r1["steps"] + sol.n_steps,
+                    steps_parent=r1["steps"], t_junction=tJ,
+                    t_junction_exact=float((case.Lp / case.ref.eta_f) ** 2), wall=wall,
+                    mass_err=float(abs(vol - vol0 - y[N + 1]) / vol), rhs=r1["rhs"] + sol.nfev)
+
+
+def run_uniform_tree(case, n_p, n_c, rtol):
+    """The tree on peelnet's uniform mesh (thin law; ``n_p`` parent cells, ``n_c`` per
+    child); L1 along parent + one child, front ``res.front`` of a child."""
+    c = CHANNEL
+    net = pn.Network(viscosity=c["mu"], contact_gap=c["contact_gap"])
+    net.add_inlet("in", pressure=c["p0"])
+    net.add_junction("J")
+    net.add_junction("E1")
+    net.add_junction("E2")
+    net.add_channel("p", "in", "J", length=case.Lp, radius=R, compliance=A, law="thin")
+    for k in ("1", "2"):
+        net.add_channel("c" + k, "J", "E" + k, length=L - case.Lp, radius=R / 2,
+                        compliance=A / 2, law="thin")
+    t0 = time.perf_counter()
+    res = pn.simulate(net, case.t_end, cells={"p": n_p, "c1": n_c, "c2": n_c}, rtol=rtol,
+                      save_at=[case.t_end])
+    wall = time.perf_counter() - t0
+    p = np.r_[res.pressure("p")[-1], res.pressure("c1")[-1]]
+    e = np.r_[np.linspace(0.0, case.Lp, n_p + 1), np.linspace(case.Lp, L, n_c + 1)[1:]]
+    f1, f2 = float(res.front("c1")[-1]), float(res.front("c2")[-1])
+    s_h = case.Lp + f1
+    return dict(l1=case.l1(e, p), front=s_h, front_err=abs(s_h - case.zf) / L,
+                front_sym=abs(f1 - f2) / L, steps=int(res.stats["steps"]), wall=wall,
+                mass_err=float(res.mass_balance_error()))
 
 
 def _patch_step_counter():
@@ -578,6 +1143,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="cells 16..64, fewer variants")
     ap.add_argument("--tight", type=float, default=1e-8, help="rtol of the spatial-error runs")
+    ap.add_argument("--tight-v", type=float, default=1e-10,
+                    help="rtol of the landau-v spatial-error runs (1e-8 floors at ~1.5e-7)")
+    ap.add_argument("--no-step", action="store_true", help="skip the stepped-inlet case")
+    ap.add_argument("--no-tree", action="store_true", help="skip the exact-tree case")
+    ap.add_argument("--step-ref", type=int, default=512, help="step case: reference cells")
     args = ap.parse_args(argv)
     _patch_step_counter()
     ns = [16, 32, 64] if args.quick else [16, 32, 64, 128, 256]
@@ -590,6 +1160,8 @@ def main(argv=None):
         "uniform": lambda n, rtol: run_uniform(case, n, rtol),
         "landau": lambda n, rtol: Landau(n).run(case, rtol),
         "frontcell": lambda n, rtol: FrontCell(n).run(case, rtol),
+        # round 2, the recommended scheme: flux in v, p ~ d^(1/3) centre values, 2-cell fit
+        "landau-v": lambda n, rtol: LandauV(n, points="ratio").run(case, rtol),
     }
     variants = {} if args.quick else {
         "landau (no point-value correction)":
@@ -599,15 +1171,31 @@ def main(argv=None):
         "landau (graded xi mesh c=0.3, 1-cell model)":
             lambda n, rtol: Landau(n, fit="linear", grade=0.3).run(case, rtol),
         "landau (t0 = 1e-3 t_end)": lambda n, rtol: Landau(n).run(case, rtol, t0_rel=1e-3),
+        # round-2 ablations of landau-v (one switch each)
+        "landau-v (Kirchhoff interior flux)":
+            lambda n, rtol: LandauV(n, flux="kirchhoff", points="ratio").run(case, rtol),
+        "landau-v (no point-value correction)":
+            lambda n, rtol: LandauV(n, points="none").run(case, rtol),
+        "landau-v (cell-mean inversion in v)":
+            lambda n, rtol: LandauV(n, points="vmean").run(case, rtol),
+        "landau-v (1-cell linear front model)":
+            lambda n, rtol: LandauV(n, points="ratio", fit=(1, 1)).run(case, rtol),
+        "landau-v (3-cell cubic fit)":
+            lambda n, rtol: LandauV(n, points="ratio", fit=(3, 3)).run(case, rtol),
+        "landau-v (3-cell least-squares quadratic)":
+            lambda n, rtol: LandauV(n, points="ratio", fit=(3, 2)).run(case, rtol),
+        "landau-v (last 3 cells graded x0.6)":
+            lambda n, rtol: LandauV(n, points="ratio", fgrade=(3, 0.6)).run(case, rtol),
     }
     # the spatial-error rtol per method (frontcell: its Python split/restart loop is
     # slow at 1e-8 and its error, 1e-4..1e-3, is spatial already at 1e-7)
-    tight = {name: (min(1e-7, args.tight * 10) if name == "frontcell" else args.tight)
+    tight = {name: (min(1e-7, args.tight * 10) if name == "frontcell" else
+                    args.tight_v if name.startswith("landau-v") else args.tight)
              for name in {**methods, **variants}}
     rows = []
     for name, f in {**methods, **variants}.items():
         f(16, 1e-4)                                 # warm-up (compile, caches)
-        rtols = (1e-4, 1e-6, tight[name]) if name in ("uniform", "landau") else (
+        rtols = (1e-4, 1e-6, tight[name]) if name in ("uniform", "landau", "landau-v") else (
             1e-4, tight[name])
         for n in ns:
             for rtol in rtols:
@@ -617,6 +1205,7 @@ def main(argv=None):
                     rows.append(dict(method=name, cells=n, rtol=rtol, failed=repr(e)[:200]))
                     log(f"{name:30s} N={n:4d} rtol={rtol:.0e} FAILED {e!r}"[:160])
                     continue
+                r = {k: v for k, v in r.items() if not k.startswith("_")}
                 rows.append(dict(method=name, cells=n, rtol=rtol, **r))
                 log(f"{name:30s} N={n:4d} rtol={rtol:.0e} L1={r['l1']:.3e} "
                     f"front={r['front_err']:.2e} steps={r['steps']:5d} "
@@ -661,23 +1250,104 @@ def main(argv=None):
             front_32_le_1e4=bool(s["front_err"][1] <= 1e-4),
             steps_256_over_32=float(s["steps_rtol1e4"][4] / s["steps_rtol1e4"][1]),
             steps_ratio_le_1p5=bool(s["steps_rtol1e4"][4] / s["steps_rtol1e4"][1] <= 1.5))
+    step = None if args.no_step else step_study(ns, args, log)
+    tree = None if args.no_tree else tree_study(args.quick, log)
     payload = dict(
         case=dict(CHANNEL, t_end=case.t_end, z_f=case.zf, eta_f=case.ref.eta_f),
-        command="python benchmarks/front_study.py" + (" --quick" if args.quick else ""),
+        command="OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python benchmarks/front_study.py"
+                + ("".join(" " + a for a in (sys.argv[1:] if argv is None else argv))),
+        step_case=step, tree_case=tree,
         tight_rtol=tight, fit_errors=lw.fit_errors, rows=rows, summary=summary,
         targets=targets, load=list(os.getloadavg()),
         threads={k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")})
     path = write("front_study", payload)
     log(f"wrote {path}")
-    plot(summary, footer())
+    plot(summary, footer(), step)
 
 
-def plot(summary, foot):
+def step_study(ns, args, log):
+    """Case 2: the stepped inlet (:class:`StepCase`), uniform mesh vs landau-v."""
+    sc = StepCase(n_ref=args.step_ref // (4 if args.quick else 1),
+                  n_uni=0 if args.quick else 4096, log=log)
+    meths = {
+        "uniform": (lambda n, rtol: run_uniform(sc, n, rtol, p2=sc.p2), 1e-8),
+        "landau-v": (lambda n, rtol: LandauV(n, points="ratio").run(sc, rtol), args.tight_v),
+    }
+    rows, summ = [], {}
+    for name, (f, tight) in meths.items():
+        for n in ns:
+            for rtol in (1e-4, tight):
+                r = {k: v for k, v in f(n, rtol).items() if not k.startswith("_")}
+                rows.append(dict(method=name, cells=n, rtol=rtol, **r))
+                log(f"step {name:10s} N={n:4d} rtol={rtol:.0e} L1={r['l1']:.3e} "
+                    f"front={r['front_err']:.2e} steps={r['steps']:5d} "
+                    f"mass={r['mass_err']:.1e}", flush=True)
+        tr = [x for x in rows if x["method"] == name and x["rtol"] == tight]
+        lo = [x for x in rows if x["method"] == name and x["rtol"] == 1e-4]
+        l1 = [x["l1"] for x in tr]
+        summ[name] = dict(cells=ns, tight_rtol=tight, l1=l1, order=orders(ns, l1),
+                          order_16_64=float(math.log(l1[0] / l1[2]) / math.log(4)),
+                          front_err=[x["front_err"] for x in tr],
+                          l1_rtol1e4=[x["l1"] for x in lo],
+                          front_err_rtol1e4=[x["front_err"] for x in lo],
+                          steps_rtol1e4=[x["steps"] for x in lo],
+                          steps_tight=[x["steps"] for x in tr],
+                          mass_err_rtol1e4=[x["mass_err"] for x in lo])
+        s = summ[name]
+        log(f"step {name}: L1 {['%.2e' % x for x in l1]} order "
+            f"{['%.2f' % x for x in s['order']]} front {['%.1e' % x for x in s['front_err']]}"
+            f" steps@1e-4 {s['steps_rtol1e4']}")
+    return dict(reference=sc.ref_info, rows=rows, summary=summ)
+
+
+def tree_study(quick, log):
+    """Case 3: the exact tree (:class:`TreeCase`), :class:`TreeV` vs peelnet uniform."""
+    tc = TreeCase()
+    sizes = [(8, 16)] if quick else [(8, 16), (16, 32), (32, 64)]
+    epss = [1e-2] if quick else [1e-2, 1e-4, 1e-1]
+    rows = []
+
+    def rec(name, npc, rtol, f, **kw):
+        try:
+            r = f()
+        except Exception as e:                      # noqa: BLE001 -- a failure is a result
+            rows.append(dict(method=name, cells=list(npc), rtol=rtol, failed=repr(e)[:200],
+                             **kw))
+            log(f"tree {name:22s} {npc} rtol={rtol:.0e} FAILED {e!r}"[:160])
+            return
+        r = {k: v for k, v in r.items() if not k.startswith("_")}
+        rows.append(dict(method=name, cells=list(npc), rtol=rtol, **kw, **r))
+        log(f"tree {name:22s} {npc} rtol={rtol:.0e} L1={r['l1']:.3e} front={r['front_err']:.2e}"
+            f" steps={r['steps']:5d} mass={r['mass_err']:.1e}", flush=True)
+
+    for eps in epss:
+        for npc in sizes if eps == 1e-2 else sizes[:1]:
+            for rtol in (1e-4, 1e-10):
+                rec(f"landau-v eps={eps:g}", npc, rtol,
+                    lambda: TreeV(npc[0], npc[1], eps).run(tc, rtol), eps=eps)
+    for npc in sizes:
+        for rtol in (1e-4, 1e-8):
+            rec("uniform", npc, rtol, lambda: run_uniform_tree(tc, npc[0], npc[1], rtol))
+    return dict(case=dict(law="thin", Lp=tc.Lp, L_child=L - tc.Lp, t_end=tc.t_end,
+                          z_f=tc.zf, eta_f=tc.ref.eta_f,
+                          t_junction_exact=float((tc.Lp / tc.ref.eta_f) ** 2)),
+                targets="L1 <= 3e-4, front <= 3e-4 L at 8 + 16 + 16 cells", rows=rows)
+
+
+def plot(summary, foot, step=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.3))
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4.6))
+    if step:
+        for name, s in step["summary"].items():
+            a3.loglog(s["cells"], s["l1"], "o-", label=f"{name}: L1", ms=4)
+            a3.loglog(s["cells"], s["front_err"], "s--", label=f"{name}: front / L", ms=4)
+        a3.set_xlabel("cells N")
+        a3.set_title("stepped inlet 30 -> 60 kPa (vs landau-v reference)")
+        a3.grid(True, which="both", alpha=0.3)
+        a3.legend(fontsize=7)
     for name, s in summary.items():
         ls = "--" if "(" in name else "-"
         a1.loglog(s["cells"], s["l1"], "o" + ls, label=name, ms=4)

@@ -309,15 +309,24 @@ def dead_end_manifolds(g, skip=()):
     is a dry channel's conductance (~1e-19 g).
     """
     pruned, pruned_edges = {}, set()
+    # the junctions that may hang, with their edges (a self-loop twice, as a node's in-
+    # and out-edges list it), in one pass over the edges; each pass below reads these
+    inc = {n: [] for n, d in g.nodes(data=True) if d["kind"] == "junction" and n not in skip}
+    kind = {}
+    for u, v, k, d in g.edges(keys=True, data=True):
+        kind[u, v, k] = d["kind"]
+        for n in (u, v):
+            if n in inc:
+                inc[n].append((u, v, k))
+    cand = list(inc.items())
     changed = True
     while changed:
         changed = False
-        for n, d in g.nodes(data=True):
-            if n in pruned or d["kind"] != "junction" or n in skip:
+        for n, inc in cand:
+            if n in pruned:
                 continue
-            live = [e for e in list(g.in_edges(n, keys=True)) + list(g.out_edges(n, keys=True))
-                    if e[2] not in pruned_edges]
-            if len(live) == 1 and g.edges[live[0]]["kind"] == "manifold":
+            live = [e for e in inc if e[2] not in pruned_edges]
+            if len(live) == 1 and kind[live[0]] == "manifold":
                 u, v, k = live[0]
                 pruned[n] = v if u == n else u
                 pruned_edges.add(k)
@@ -558,6 +567,11 @@ def _discretise(net, cells) -> System:
             raise NetworkError(f"cells: no entry for channel {name!r} and no 'default'")
         return cells
 
+    # every edge's attributes and ends, looked up once (Network.edge checks the name)
+    E = {e: net.edge(e) for e in net.edges}
+    ends = {e: net.ends(e) for e in net.edges}
+    chan_index = {ch: c for c, ch in enumerate(chans)}
+
     # ---- control references (valves) --------------------------------------------------
     control_nodes = {v["control"] for v in net.valves.values()}
 
@@ -569,7 +583,7 @@ def _discretise(net, cells) -> System:
             if g.edges[u, v, k]["kind"] == "channel":
                 sealed[n] = (k, "end" if v == n else "start")
     for ch in chans:
-        u, v = net.ends(ch)
+        u, v = ends[ch]
         if u in sealed and v in sealed:
             raise NetworkError(f"channel {ch!r} is sealed at both ends and has no boundary")
 
@@ -582,7 +596,7 @@ def _discretise(net, cells) -> System:
         return n
 
     # ---- cells ------------------------------------------------------------------------
-    widths = [_cell_widths(net.edge(c)["length"], cell_spec(c), c) for c in chans]
+    widths = [_cell_widths(E[c]["length"], cell_spec(c), c) for c in chans]
     cell_offset = np.zeros(len(chans) + 1, dtype=np.int64)
     cell_offset[1:] = np.cumsum([w.size for w in widths])
     n_cells = int(cell_offset[-1])
@@ -601,98 +615,121 @@ def _discretise(net, cells) -> System:
     for k, n in enumerate(dirichlet):
         node_slot[n] = n_p + k
     for n, (ch, side) in sealed.items():
-        c = chans.index(ch)
+        c = chan_index[ch]
         node_slot[n] = int(cell_offset[c + 1] - 1 if side == "end" else cell_offset[c])
     for n in pruned:
         node_slot[n] = node_slot[_root(n)]
     bnd_index = {n: k for k, n in enumerate(dirichlet + flows)}
 
     # ---- laws (one per channel; valves append their own) -------------------------------
-    laws = [net.law(c) for c in chans]
+    # (equal laws -- a frozen dataclass, compared by value -- share one object, and their
+    # constants are evaluated once: an array's 10^4 identical channels have one law)
+    shared = {}
+    laws = [shared.setdefault(law, law) for law in (net.law(c) for c in chans)]
 
     cell_law = np.repeat(np.arange(len(chans), dtype=np.int64), np.diff(cell_offset))
     cell_beta = np.zeros(n_cells)
     cell_ctrl = np.full(n_cells, -1, dtype=np.int64)
 
     # ---- faces ----------------------------------------------------------------------------
-    fL, fR, fd, flaw, fcond, fcL, fcR = [], [], [], [], [], [], []
-    edge_faces = {}
-    for c, ch in enumerate(chans):
-        u, v = net.ends(ch)
-        o, n_c = int(cell_offset[c]), widths[c].size
-        w = widths[c]
-        first = len(fL)
-        if u not in sealed:
-            fL.append(node_slot[u]); fR.append(o); fd.append(0.5 * w[0])
-            fcL.append(-1); fcR.append(o)
-        for i in range(1, n_c):
-            fL.append(o + i - 1); fR.append(o + i); fd.append(0.5 * (w[i - 1] + w[i]))
-            fcL.append(o + i - 1); fcR.append(o + i)
-        if v not in sealed:
-            fL.append(o + n_c - 1); fR.append(node_slot[v]); fd.append(0.5 * w[-1])
-            fcL.append(o + n_c - 1); fcR.append(-1)
-        k = len(fL) - first
-        flaw += [c] * k
-        fcond += [0.0] * k
-        edge_faces[ch] = (first, len(fL) - 1)
-    fkind = [PEEL] * len(fL)
-    fcrack = [0.0] * len(fL)
-    fband = [0.0] * len(fL)
+    # each channel's faces in order: its entrance (unless sealed), one between each pair
+    # of neighbouring cells, its exit (unless sealed); then one face per edge that stores
+    # nothing. Built as arrays: a network of 10^4 channels x 32 cells has 3.3 x 10^5.
+    n_ch = len(chans)
+    n_cell_c = np.diff(cell_offset)
+    ch_hasu = np.array([0 if ends[ch][0] in sealed else 1 for ch in chans], dtype=np.int64)
+    ch_hasv = np.array([0 if ends[ch][1] in sealed else 1 for ch in chans], dtype=np.int64)
+    ch_first = np.zeros(n_ch + 1, dtype=np.int64)
+    ch_first[1:] = np.cumsum(n_cell_c - 1 + ch_hasu + ch_hasv)
+    n_chf = int(ch_first[-1])
+    cfL, cfR = np.empty(n_chf, dtype=np.int64), np.empty(n_chf, dtype=np.int64)
+    cfcL, cfcR = np.empty(n_chf, dtype=np.int64), np.empty(n_chf, dtype=np.int64)
+    cfd = np.empty(n_chf)
+    inner = np.ones(n_cells, dtype=bool)
+    inner[cell_offset[:-1][n_cell_c > 0]] = False
+    j = np.flatnonzero(inner)                  # cells with a cell before them
+    cj = cell_law[j]
+    f = ch_first[cj] + ch_hasu[cj] + (j - cell_offset[cj] - 1)
+    cfL[f], cfR[f], cfcL[f], cfcR[f] = j - 1, j, j - 1, j
+    cfd[f] = 0.5 * (w_all[j - 1] + w_all[j])
+    cu = np.flatnonzero(ch_hasu)               # entrances
+    f, o = ch_first[cu], cell_offset[cu]
+    cfL[f] = [node_slot[ends[chans[c]][0]] for c in cu.tolist()]
+    cfR[f], cfcL[f], cfcR[f], cfd[f] = o, -1, o, 0.5 * w_all[o]
+    cv = np.flatnonzero(ch_hasv)               # exits
+    f, o = ch_first[cv + 1] - 1, cell_offset[cv + 1] - 1
+    cfR[f] = [node_slot[ends[chans[c]][1]] for c in cv.tolist()]
+    cfL[f], cfcL[f], cfcR[f], cfd[f] = o, o, -1, 0.5 * w_all[o]
+    edge_faces = {ch: (int(ch_first[c]), int(ch_first[c + 1]) - 1)
+                  for c, ch in enumerate(chans)}
     # edges that store nothing (the registered edge elements): one face each, of their
     # face kind, between their nodes' slots
+    xL, xR, xd, xcond, xkind, xcrack, xband = [], [], [], [], [], [], []
     for kind, el in EDGE_ELEMENTS.items():
-        for e in (mans if kind == "manifold" else [e for e in net.edges
-                                                    if net.edge(e)["kind"] == kind]):
+        for e in (mans if kind == "manifold" else [e for e in E if E[e]["kind"] == kind]):
             if e in pruned_edges:
                 edge_faces[e] = (-1, -1)           # lumped dead end: no face, no flow
                 continue
-            u, v = net.ends(e)
-            cond, d, crack, band = el.face(net, net.edge(e))
-            edge_faces[e] = (len(fL), len(fL))
-            fL.append(node_slot[u]); fR.append(node_slot[v]); fd.append(d)
-            flaw.append(-1); fcond.append(cond); fcL.append(-1); fcR.append(-1)
-            fkind.append(el.face_kind); fcrack.append(crack); fband.append(band)
-    n_faces = len(fL)
-    face_kind = np.array(fkind, dtype=np.int64)
+            u, v = ends[e]
+            cond, d, crack, band = el.face(net, E[e])
+            edge_faces[e] = (n_chf + len(xL), n_chf + len(xL))
+            xL.append(node_slot[u]); xR.append(node_slot[v]); xd.append(d)
+            xcond.append(cond); xkind.append(el.face_kind); xcrack.append(crack)
+            xband.append(band)
+    n_x = len(xL)
+    n_faces = n_chf + n_x
+    face_L = np.concatenate([cfL, np.array(xL, dtype=np.int64)])
+    face_R = np.concatenate([cfR, np.array(xR, dtype=np.int64)])
+    face_d = np.concatenate([cfd, np.array(xd, dtype=float)])
+    flaw = np.concatenate([np.repeat(np.arange(n_ch, dtype=np.int64), np.diff(ch_first)),
+                           np.full(n_x, -1, dtype=np.int64)])
+    face_cond_a = np.concatenate([np.zeros(n_chf), np.array(xcond, dtype=float)])
+    fcL_a = np.concatenate([cfcL, np.full(n_x, -1, dtype=np.int64)])
+    fcR_a = np.concatenate([cfcR, np.full(n_x, -1, dtype=np.int64)])
+    face_kind = np.concatenate([np.full(n_chf, PEEL, dtype=np.int64),
+                                np.array(xkind, dtype=np.int64)])
+    face_crack = np.concatenate([np.zeros(n_chf), np.array(xcrack, dtype=float)])
+    face_band = np.concatenate([np.zeros(n_chf), np.array(xband, dtype=float)])
     # (the node-to-node analyses below are those of linear manifolds only)
     lin_mark = np.where(face_kind == LINEAR, -1, 0).astype(np.int64)
-    face_L = np.array(fL, dtype=np.int64)
-    face_R = np.array(fR, dtype=np.int64)
     face_beta = np.zeros(n_faces)
     face_ctrl = np.full(n_faces, -1, dtype=np.int64)
 
-    slot_node = {s: n for n, s in node_slot.items() if n not in sealed and n not in pruned}
-
-    def bidx(slot):
-        n = slot_node.get(int(slot))
-        return bnd_index.get(n, -1) if n is not None else -1
-
-    face_bL = np.array([bidx(s) for s in fL], dtype=np.int64)
-    face_bR = np.array([bidx(s) for s in fR], dtype=np.int64)
+    # boundary index of each slot (-1: a cell, a plain free node)
+    slot_b = np.full(n_p + len(dirichlet), -1, dtype=np.int64)
+    for nd, sl in node_slot.items():
+        if nd not in sealed and nd not in pruned:
+            slot_b[sl] = bnd_index.get(nd, -1)
+    face_bL = slot_b[face_L]
+    face_bR = slot_b[face_R]
 
     # Valve couplings fill cell_beta / cell_ctrl / face_beta / face_ctrl in place.
     valves = []
     if net.valves:
         from .valve_cells import apply_valves
 
-        valves = apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, fL, fR,
-                              flaw, edge_faces, cell_law, cell_beta, cell_ctrl, face_beta,
-                              face_ctrl)
+        valves = apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, face_L,
+                              face_R, flaw, edge_faces, cell_law, cell_beta, cell_ctrl,
+                              face_beta, face_ctrl)
     # A cached cell value may be reused for a face only when the face law is the cell law.
-    fcL_a = np.array(fcL, dtype=np.int64)
-    fcR_a = np.array(fcR, dtype=np.int64)
-    for f in range(n_faces):
-        for arr in (fcL_a, fcR_a):
-            cidx = arr[f]
-            if cidx >= 0 and (face_beta[f] != cell_beta[cidx] or face_ctrl[f] != cell_ctrl[cidx]
-                              or flaw[f] != cell_law[cidx]):
-                arr[f] = -1
-    lawc = np.array([l.constants() for l in laws], dtype=float).reshape(len(laws), 8)
-    leaks = [l.leak_constants() for l in laws]
-    law_Ul = np.array([x[0] for x in leaks], dtype=float)
-    law_fc = (np.array([x[1] for x in leaks], dtype=float).reshape(len(laws), -1) if laws
+    for arr in (fcL_a, fcR_a):
+        has = np.flatnonzero(arr >= 0)
+        ci = arr[has]
+        other = ((face_beta[has] != cell_beta[ci]) | (face_ctrl[has] != cell_ctrl[ci])
+                 | (flaw[has] != cell_law[ci]))
+        arr[has[other]] = -1
+    # constants once per distinct law (valve laws included)
+    per_law = {}
+    for law in laws:
+        if law not in per_law:
+            per_law[law] = (law.constants(), law.leak_constants(),
+                            float(law._eval(np.array([0.0]))[0][0]), law.pir2)
+    lawk = [per_law[law] for law in laws]
+    lawc = np.array([x[0] for x in lawk], dtype=float).reshape(len(laws), 8)
+    law_Ul = np.array([x[1][0] for x in lawk], dtype=float)
+    law_fc = (np.array([x[1][1] for x in lawk], dtype=float).reshape(len(laws), -1) if laws
               else np.zeros((0, 8)))       # (a network of manifolds and chambers only)
-    law_PD = np.array([x[2] for x in leaks], dtype=float)
+    law_PD = np.array([x[1][2] for x in lawk], dtype=float)
 
     # ---- sources ------------------------------------------------------------------------
     src_row = np.array([node_slot[n] for n in flows], dtype=np.int64)
@@ -705,120 +742,113 @@ def _discretise(net, cells) -> System:
     n = n_p
 
     # ---- CSR pattern --------------------------------------------------------------------
-    rows, cols = [], []
-    cell_entries = []  # (cell, which, row, col)
-    for i in range(n_cells):
-        cell_entries.append((i, 0, i, i))
-        if cell_ctrl[i] >= 0 and cell_ctrl[i] < n_p:
-            cell_entries.append((i, 1, i, int(cell_ctrl[i])))
-    face_entries = []
-    for f in range(n_faces):
-        L, R, c = int(face_L[f]), int(face_R[f]), int(face_ctrl[f])
-        for which, (r, col) in enumerate([(L, L), (L, R), (R, L), (R, R), (L, c), (R, c)]):
-            if r < n_p and 0 <= col < n_p:
-                face_entries.append((f, which, r, col))
-    rows = [e[2] for e in cell_entries] + [e[2] for e in face_entries]
-    cols = [e[3] for e in cell_entries] + [e[3] for e in face_entries]
-    rows = np.array(rows, dtype=np.int64)
-    cols = np.array(cols, dtype=np.int64)
+    # entries (element, which, row, col): each cell's diagonal and its control column;
+    # each face's (L, L), (L, R), (R, L), (R, R), (L, ctrl), (R, ctrl), where in range
+    ci = np.arange(n_cells, dtype=np.int64)
+    ctl = np.flatnonzero((cell_ctrl >= 0) & (cell_ctrl < n_p))
+    ce = [np.concatenate([ci, ctl]), np.r_[np.zeros(n_cells, np.int64), np.ones(ctl.size, np.int64)],
+          np.concatenate([ci, ctl]), np.concatenate([ci, cell_ctrl[ctl]])]
+    fe = [[], [], [], []]
+    for which, (r, col) in enumerate([(face_L, face_L), (face_L, face_R), (face_R, face_L),
+                                      (face_R, face_R), (face_L, face_ctrl),
+                                      (face_R, face_ctrl)]):
+        ok = np.flatnonzero((r < n_p) & (col >= 0) & (col < n_p))
+        for lst, val in zip(fe, (ok, np.full(ok.size, which, np.int64), r[ok], col[ok])):
+            lst.append(val)
+    fe = [np.concatenate(x) for x in fe]
     # every unknown gets a diagonal entry (nodes without storage still have one)
-    rows = np.concatenate([rows, np.arange(n)])
-    cols = np.concatenate([cols, np.arange(n)])
-    key = rows * n + cols
-    ukey = np.unique(key)
+    rows = np.concatenate([ce[2], fe[2], np.arange(n)])
+    cols = np.concatenate([ce[3], fe[3], np.arange(n)])
+    key = np.sort(rows * n + cols)
+    ukey = key[np.r_[True, key[1:] != key[:-1]]] if key.size else key
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.add.at(indptr, (ukey // n) + 1, 1)
     indptr = np.cumsum(indptr)
     indices = (ukey % n).astype(np.int64)
 
     cell_pos = np.full((n_cells, 2), -1, dtype=np.int64)
-    if cell_entries:
-        ce = np.array(cell_entries, dtype=np.int64)
-        cell_pos[ce[:, 0], ce[:, 1]] = np.searchsorted(ukey, ce[:, 2] * n + ce[:, 3])
+    cell_pos[ce[0], ce[1]] = np.searchsorted(ukey, ce[2] * n + ce[3])
     face_pos = np.full((n_faces, 6), -1, dtype=np.int64)
-    if face_entries:
-        fe = np.array(face_entries, dtype=np.int64)
-        face_pos[fe[:, 0], fe[:, 1]] = np.searchsorted(ukey, fe[:, 2] * n + fe[:, 3])
+    face_pos[fe[0], fe[1]] = np.searchsorted(ukey, fe[2] * n + fe[3])
 
     # A free node with peeling channels takes its Newton update in the potential of its
     # most conductive channel (see stepper._kirchhoff_update); one also on manifolds only
     # while that channel conducts more than they do together, one on a check valve not.
-    node_law = np.full(len(free_nodes), -1, dtype=np.int64)
-    node_glin = np.zeros(len(free_nodes))
-    has_linear = np.zeros(len(free_nodes), dtype=bool)
-    for f in range(n_faces):
-        for slot in (fL[f], fR[f]):
-            j = slot - n_cells
-            if 0 <= j < len(free_nodes):
-                if flaw[f] < 0:
+    # Its faces (peeling ones, all, and those it is clipped between, below), from the
+    # faces that touch a free node, in face order.
+    n_fn = len(free_nodes)
+    node_law = [-1] * n_fn
+    node_glin = [0.0] * n_fn
+    has_linear = np.zeros(n_fn, dtype=bool)
+    nf_lists = [[] for _ in free_nodes]
+    clip_lists = [[] for _ in free_nodes]
+    clip_ok = [True] * n_fn
+    all_lists = [[] for _ in free_nodes]
+    at_node = ((face_L >= n_cells) & (face_L < n_p)) | ((face_R >= n_cells) & (face_R < n_p))
+    fL_l, fR_l, flaw_l = face_L.tolist(), face_R.tolist(), flaw.tolist()
+    fkind_l, fcond_l = face_kind.tolist(), face_cond_a.tolist()
+    for f in np.flatnonzero(at_node).tolist():
+        a, b, lw, kd = fL_l[f] - n_cells, fR_l[f] - n_cells, flaw_l[f], fkind_l[f]
+        for j in (a, b):
+            if 0 <= j < n_fn:
+                if lw < 0:
                     has_linear[j] = True           # (always in the active set)
                     # (a node on a check valve keeps the plain update)
-                    node_glin[j] += np.inf if fkind[f] == CHECK else fcond[f]
-                elif node_law[j] < 0:
-                    node_law[j] = flaw[f]
+                    node_glin[j] += np.inf if kd == CHECK else fcond_l[f]
+                else:
+                    if node_law[j] < 0:
+                        node_law[j] = lw
+                    nf_lists[j].append(f)
+                clip_ok[j] = clip_ok[j] and kd != LINEAR
+                clip_lists[j].append(f)
+        for j in ((a, b) if a != b else (a,)):
+            if 0 <= j < n_fn:
+                all_lists[j].append(f)
+    node_law = np.array(node_law, dtype=np.int64)
+    node_glin = np.array(node_glin, dtype=float)
     # a chamber takes the plain update (its storage is linear in its pressure)
     node_C = np.array([float(g.nodes[n].get("compliance", 0.0) or 0.0)
                        if g.nodes[n]["kind"] == "chamber" else 0.0 for n in free_nodes],
                       dtype=float)
     node_law[node_C > 0] = -1
     node_dpos = np.searchsorted(ukey, np.arange(n_cells, n_p) * (n + 1)).astype(np.int64)
-    nf_lists = [[] for _ in free_nodes]
-    for f in range(n_faces):
-        if flaw[f] < 0:
-            continue
-        for slot in (fL[f], fR[f]):
-            j = slot - n_cells
-            if 0 <= j < len(free_nodes):
-                nf_lists[j].append(f)
-    node_face_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
-    node_face_off[1:] = np.cumsum([len(x) for x in nf_lists])
-    node_face = np.array([f for x in nf_lists for f in x], dtype=np.int64)
+
+    def _csr(lists):
+        off = np.zeros(len(lists) + 1, dtype=np.int64)
+        off[1:] = np.cumsum([len(x) for x in lists])
+        return off, np.array([f for x in lists for f in x], dtype=np.int64)
+
+    node_face_off, node_face = _csr(nf_lists)
     # free nodes joined only by peeling channels and check valves: every face flux has
     # the sign of its pressure drop (and vanishes with it), so the balanced pressure lies
     # between the neighbours' (the stepper balances Newton iterates that leave that range
-    # exactly in it); their faces
-    clip_lists = [[] for _ in free_nodes]
-    clip_ok = [True] * len(free_nodes)
-    for f in range(n_faces):
-        for slot in (fL[f], fR[f]):
-            j = slot - n_cells
-            if 0 <= j < len(free_nodes):
-                clip_ok[j] = clip_ok[j] and fkind[f] != LINEAR
-                clip_lists[j].append(f)
-    # (a chamber stores: it is not balanced so)
-    clip_lists = [x if ok and node_C[j] == 0.0 else [] for j, (x, ok) in
-                  enumerate(zip(clip_lists, clip_ok))]
-    node_clip_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
-    node_clip_off[1:] = np.cumsum([len(x) for x in clip_lists])
-    node_clip = np.array([f for x in clip_lists for f in x], dtype=np.int64)
+    # exactly in it); their faces (a chamber stores: it is not balanced so)
+    node_clip_off, node_clip = _csr([x if ok and node_C[j] == 0.0 else [] for j, (x, ok) in
+                                     enumerate(zip(clip_lists, clip_ok))])
 
     # ---- channel structure (active set) ---------------------------------------------
-    n_ch = len(chans)
-    ch_face0 = np.array([edge_faces[ch][0] for ch in chans], dtype=np.int64)
-    ch_hasu = np.array([0 if net.ends(ch)[0] in sealed else 1 for ch in chans], dtype=np.int64)
-    ch_hasv = np.array([0 if net.ends(ch)[1] in sealed else 1 for ch in chans], dtype=np.int64)
+    ch_face0 = ch_first[:-1].copy()
     valved = {v["channel"] for v in net.valves.values()}
-    ch_fixed = np.array([1 if (ch in valved or laws[c].U0 >= laws[c].Uc) else 0
+    # (U0 >= Uc: a channel whose prewet gap is already past the contact transition)
+    ch_fixed = np.array([1 if (ch in valved or lawc[c, 0] >= lawc[c, 2]) else 0
                          for c, ch in enumerate(chans)], dtype=np.int64)
 
     def end_slot(ch, end):
-        n = net.ends(ch)[end]
+        n = ends[ch][end]
         return -1 if n in sealed else node_slot[n]
 
     ch_uslot = np.array([end_slot(ch, 0) for ch in chans], dtype=np.int64)
     ch_vslot = np.array([end_slot(ch, 1) for ch in chans], dtype=np.int64)
-    jn = lambda sl: sl - n_cells if n_cells <= sl < n_p else -1  # noqa: E731
-    ch_ujn = np.array([jn(x) for x in ch_uslot], dtype=np.int64)
-    ch_vjn = np.array([jn(x) for x in ch_vslot], dtype=np.int64)
-    lin_faces = np.array([f for f in range(n_faces) if flaw[f] < 0], dtype=np.int64)
+    ch_ujn = np.where((ch_uslot >= n_cells) & (ch_uslot < n_p), ch_uslot - n_cells, -1)
+    ch_vjn = np.where((ch_vslot >= n_cells) & (ch_vslot < n_p), ch_vslot - n_cells, -1)
+    lin_faces = np.flatnonzero(flaw < 0).astype(np.int64)
     node_lin = has_linear.astype(np.int64)
     # the kernel's own arithmetic, (w pir2) u, so a cell leaving the active set keeps
     # exactly the volume it had
-    u_dry = np.array([float(l._eval(np.array([0.0]))[0][0]) for l in laws], dtype=float)
-    pir2 = np.array([l.pir2 for l in laws], dtype=float)
+    u_dry = np.array([x[2] for x in lawk], dtype=float)
+    pir2 = np.array([x[3] for x in lawk], dtype=float)
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
-    face_cond_a = np.array(fcond, dtype=float)
     # (over every face between two nodes: manifolds and check valves)
     nn_mark = np.where(face_kind != PEEL, -1, 0).astype(np.int64)
     node_bk_dir = _manifold_drains(face_L, face_R, nn_mark, n_cells, n_p, face_bL, face_bR)
@@ -831,14 +861,7 @@ def _discretise(net, cells) -> System:
     node_clu = np.full(len(free_nodes), -1, dtype=np.int64)
     for c, members in enumerate(clusters):
         node_clu[members] = c
-    all_lists = [[] for _ in free_nodes]
-    for f in range(n_faces):
-        for slot in {int(face_L[f]), int(face_R[f])}:
-            if n_cells <= slot < n_p:
-                all_lists[slot - n_cells].append(f)
-    node_all_off = np.zeros(len(free_nodes) + 1, dtype=np.int64)
-    node_all_off[1:] = np.cumsum([len(x) for x in all_lists])
-    node_all = np.array([f for x in all_lists for f in x], dtype=np.int64)
+    node_all_off, node_all = _csr(all_lists)
 
     kern = Kern(
         n_p=n_p, n_cells=n_cells,
@@ -847,11 +870,10 @@ def _discretise(net, cells) -> System:
         law_pir2=lawc[:, 6].copy(), law_thin=lawc[:, 7].astype(np.bool_),
         law_Ul=law_Ul, law_fc=np.ascontiguousarray(law_fc), law_PD=law_PD,
         cell_law=cell_law, cell_w=w_all.copy(), cell_beta=cell_beta, cell_ctrl=cell_ctrl,
-        face_L=face_L, face_R=face_R, face_d=np.array(fd, dtype=float),
-        face_law=np.array(flaw, dtype=np.int64), face_cond=face_cond_a,
+        face_L=face_L, face_R=face_R, face_d=face_d, face_law=flaw, face_cond=face_cond_a,
         face_beta=face_beta, face_ctrl=face_ctrl, face_cL=fcL_a, face_cR=fcR_a,
         face_bL=face_bL, face_bR=face_bR, face_kind=face_kind,
-        face_crack=np.array(fcrack, dtype=float), face_band=np.array(fband, dtype=float),
+        face_crack=face_crack, face_band=face_band,
         src_row=src_row,
         cell_pos=cell_pos, face_pos=face_pos, node_law=node_law, node_glin=node_glin,
         node_face_off=node_face_off, node_face=node_face, node_clip_off=node_clip_off,

@@ -201,21 +201,25 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
     pos_l = np.full(n_cells, -1, np.int64)
     pos_u = np.full(n_cells, -1, np.int64)
     couples: list[dict] = [dict() for _ in range(n_ch)]   # node col -> {cell: pos}
-    for i in range(n_cells):
-        c = cell_ch[i]
-        lo, hi = cell_offset[c], cell_offset[c + 1]
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            if j == i:
-                pos_d[i] = p
-            elif j == i - 1 and j >= lo:
-                pos_l[i] = p
-            elif j == i + 1 and j < hi:
-                pos_u[i] = p
-            elif n_cells <= j < n_p:
-                couples[c].setdefault(j - n_cells, {})[i] = p
-            elif j < n_p:
-                raise ValueError(f"cell {i} couples to cell {j} outside its channel")
+    # the cell rows' entries, classified at once: diagonal, the channel's cell before and
+    # after, a node column (the channel's ends, a valve control); any other cell is an error
+    p = np.arange(indptr[0], indptr[n_cells], dtype=np.int64)
+    i = np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(indptr[:n_cells + 1]))
+    j = np.asarray(indices[p], dtype=np.int64)
+    c = cell_ch[i]
+    is_d = j == i
+    is_l = (j == i - 1) & (j >= cell_offset[c])
+    is_u = (j == i + 1) & (j < cell_offset[c + 1])
+    pos_d[i[is_d]] = p[is_d]
+    pos_l[i[is_l]] = p[is_l]
+    pos_u[i[is_u]] = p[is_u]
+    rest = ~(is_d | is_l | is_u) & (j < n_p)
+    off = rest & (j < n_cells)
+    if off.any():
+        k = int(np.flatnonzero(off)[0])
+        raise ValueError(f"cell {i[k]} couples to cell {j[k]} outside its channel")
+    for k in np.flatnonzero(rest).tolist():
+        couples[c[k]].setdefault(int(j[k]) - n_cells, {})[int(i[k])] = int(p[k])
     kmax = max([len(d) for d in couples] + [1])
     ch_ncol = np.array([len(d) for d in couples], np.int64)
     ch_col = np.full((n_ch, kmax), -1, np.int64)

@@ -322,10 +322,10 @@ def dead_end_manifolds(g, skip=()):
     changed = True
     while changed:
         changed = False
-        for n, inc in cand:
+        for n, edges in cand:
             if n in pruned:
                 continue
-            live = [e for e in inc if e[2] not in pruned_edges]
+            live = [e for e in edges if e[2] not in pruned_edges]
             if len(live) == 1 and kind[live[0]] == "manifold":
                 u, v, k = live[0]
                 pruned[n] = v if u == n else u
@@ -551,6 +551,24 @@ def discretise(net, cells=64) -> System:
     return sysm
 
 
+def _law_key(law) -> tuple:
+    """A law's identity for sharing and for its constants: its fields with their types
+    and exact bits (``==`` takes 0.0 for -0.0 and a float32 for the float64 it equals)."""
+    return (type(law),) + tuple((type(v), v.hex() if type(v) is float else v)
+                                for v in (getattr(law, f) for f in law.__dataclass_fields__))
+
+
+class _LawValues(namedtuple("_LawValues", "constants leak u_dry pir2 open_at_rest")):
+    """What a discretisation takes from one law: its kernel constants, its leak-floor
+    constants, the stored area at zero pressure (dry), pi r^2, and whether its prewet
+    gap is already past the contact transition (U0 >= Uc)."""
+
+    @classmethod
+    def of(cls, law):
+        return cls(law.constants(), law.leak_constants(),
+                   float(law._eval(np.array([0.0]))[0][0]), law.pir2, law.U0 >= law.Uc)
+
+
 def _discretise(net, cells) -> System:
     net.validate()
     check_memory(net, cells, n_saved=0)
@@ -625,9 +643,13 @@ def _discretise(net, cells) -> System:
     # (equal laws -- a frozen dataclass, compared by value -- share one object, and their
     # constants are evaluated once: an array's 10^4 identical channels have one law)
     shared = {}
-    laws = [shared.setdefault(law, law) for law in (net.law(c) for c in chans)]
+    laws = []
+    for c in chans:
+        law = net.law(c)
+        laws.append(shared.setdefault(_law_key(law), law))
 
-    cell_law = np.repeat(np.arange(len(chans), dtype=np.int64), np.diff(cell_offset))
+    cell_ch = np.repeat(np.arange(len(chans), dtype=np.int64), np.diff(cell_offset))
+    cell_law = cell_ch.copy()       # (valves point their spans at laws of their own)
     cell_beta = np.zeros(n_cells)
     cell_ctrl = np.full(n_cells, -1, dtype=np.int64)
 
@@ -646,9 +668,9 @@ def _discretise(net, cells) -> System:
     cfcL, cfcR = np.empty(n_chf, dtype=np.int64), np.empty(n_chf, dtype=np.int64)
     cfd = np.empty(n_chf)
     inner = np.ones(n_cells, dtype=bool)
-    inner[cell_offset[:-1][n_cell_c > 0]] = False
+    inner[cell_offset[:-1]] = False            # (every channel has a cell)
     j = np.flatnonzero(inner)                  # cells with a cell before them
-    cj = cell_law[j]
+    cj = cell_ch[j]
     f = ch_first[cj] + ch_hasu[cj] + (j - cell_offset[cj] - 1)
     cfL[f], cfR[f], cfcL[f], cfcR[f] = j - 1, j, j - 1, j
     cfd[f] = 0.5 * (w_all[j - 1] + w_all[j])
@@ -719,17 +741,17 @@ def _discretise(net, cells) -> System:
                  | (flaw[has] != cell_law[ci]))
         arr[has[other]] = -1
     # constants once per distinct law (valve laws included)
-    per_law = {}
+    per_law, lawk = {}, []
     for law in laws:
-        if law not in per_law:
-            per_law[law] = (law.constants(), law.leak_constants(),
-                            float(law._eval(np.array([0.0]))[0][0]), law.pir2)
-    lawk = [per_law[law] for law in laws]
-    lawc = np.array([x[0] for x in lawk], dtype=float).reshape(len(laws), 8)
-    law_Ul = np.array([x[1][0] for x in lawk], dtype=float)
-    law_fc = (np.array([x[1][1] for x in lawk], dtype=float).reshape(len(laws), -1) if laws
+        key = _law_key(law)
+        if key not in per_law:
+            per_law[key] = _LawValues.of(law)
+        lawk.append(per_law[key])
+    lawc = np.array([x.constants for x in lawk], dtype=float).reshape(len(laws), 8)
+    law_Ul = np.array([x.leak[0] for x in lawk], dtype=float)
+    law_fc = (np.array([x.leak[1] for x in lawk], dtype=float).reshape(len(laws), -1) if laws
               else np.zeros((0, 8)))       # (a network of manifolds and chambers only)
-    law_PD = np.array([x[1][2] for x in lawk], dtype=float)
+    law_PD = np.array([x.leak[2] for x in lawk], dtype=float)
 
     # ---- sources ------------------------------------------------------------------------
     src_row = np.array([node_slot[n] for n in flows], dtype=np.int64)
@@ -742,23 +764,28 @@ def _discretise(net, cells) -> System:
     n = n_p
 
     # ---- CSR pattern --------------------------------------------------------------------
-    # entries (element, which, row, col): each cell's diagonal and its control column;
-    # each face's (L, L), (L, R), (R, L), (R, R), (L, ctrl), (R, ctrl), where in range
+    # entries: each cell's diagonal (which 0) and its control column (which 1, where in
+    # range); each face's (L, L), (L, R), (R, L), (R, R), (L, ctrl), (R, ctrl) (which 0..5)
     ci = np.arange(n_cells, dtype=np.int64)
     ctl = np.flatnonzero((cell_ctrl >= 0) & (cell_ctrl < n_p))
-    ce = [np.concatenate([ci, ctl]), np.r_[np.zeros(n_cells, np.int64), np.ones(ctl.size, np.int64)],
-          np.concatenate([ci, ctl]), np.concatenate([ci, cell_ctrl[ctl]])]
-    fe = [[], [], [], []]
+    c_elem = np.concatenate([ci, ctl])
+    c_which = np.repeat(np.array([0, 1], dtype=np.int64), [n_cells, ctl.size])
+    c_row, c_col = c_elem, np.concatenate([ci, cell_ctrl[ctl]])
+    f_elem, f_which, f_row, f_col = [], [], [], []
     for which, (r, col) in enumerate([(face_L, face_L), (face_L, face_R), (face_R, face_L),
                                       (face_R, face_R), (face_L, face_ctrl),
                                       (face_R, face_ctrl)]):
         ok = np.flatnonzero((r < n_p) & (col >= 0) & (col < n_p))
-        for lst, val in zip(fe, (ok, np.full(ok.size, which, np.int64), r[ok], col[ok])):
-            lst.append(val)
-    fe = [np.concatenate(x) for x in fe]
+        f_elem.append(ok)
+        f_which.append(np.full(ok.size, which, dtype=np.int64))
+        f_row.append(r[ok])
+        f_col.append(col[ok])
+    f_elem, f_which, f_row, f_col = map(np.concatenate, (f_elem, f_which, f_row, f_col))
     # every unknown gets a diagonal entry (nodes without storage still have one)
-    rows = np.concatenate([ce[2], fe[2], np.arange(n)])
-    cols = np.concatenate([ce[3], fe[3], np.arange(n)])
+    rows = np.concatenate([c_row, f_row, np.arange(n)])
+    cols = np.concatenate([c_col, f_col, np.arange(n)])
+    # the sorted distinct keys (np.unique, hash-based in numpy 2.4, took 1.6 s for the
+    # 2.3e6 keys of 10^4 channels x 32 cells; sort and compare neighbours, 0.04 s)
     key = np.sort(rows * n + cols)
     ukey = key[np.r_[True, key[1:] != key[:-1]]] if key.size else key
     indptr = np.zeros(n + 1, dtype=np.int64)
@@ -767,9 +794,9 @@ def _discretise(net, cells) -> System:
     indices = (ukey % n).astype(np.int64)
 
     cell_pos = np.full((n_cells, 2), -1, dtype=np.int64)
-    cell_pos[ce[0], ce[1]] = np.searchsorted(ukey, ce[2] * n + ce[3])
+    cell_pos[c_elem, c_which] = np.searchsorted(ukey, c_row * n + c_col)
     face_pos = np.full((n_faces, 6), -1, dtype=np.int64)
-    face_pos[fe[0], fe[1]] = np.searchsorted(ukey, fe[2] * n + fe[3])
+    face_pos[f_elem, f_which] = np.searchsorted(ukey, f_row * n + f_col)
 
     # A free node with peeling channels takes its Newton update in the potential of its
     # most conductive channel (see stepper._kirchhoff_update); one also on manifolds only
@@ -829,8 +856,7 @@ def _discretise(net, cells) -> System:
     # ---- channel structure (active set) ---------------------------------------------
     ch_face0 = ch_first[:-1].copy()
     valved = {v["channel"] for v in net.valves.values()}
-    # (U0 >= Uc: a channel whose prewet gap is already past the contact transition)
-    ch_fixed = np.array([1 if (ch in valved or lawc[c, 0] >= lawc[c, 2]) else 0
+    ch_fixed = np.array([1 if (ch in valved or lawk[c].open_at_rest) else 0
                          for c, ch in enumerate(chans)], dtype=np.int64)
 
     def end_slot(ch, end):
@@ -845,8 +871,8 @@ def _discretise(net, cells) -> System:
     node_lin = has_linear.astype(np.int64)
     # the kernel's own arithmetic, (w pir2) u, so a cell leaving the active set keeps
     # exactly the volume it had
-    u_dry = np.array([x[2] for x in lawk], dtype=float)
-    pir2 = np.array([x[3] for x in lawk], dtype=float)
+    u_dry = np.array([x.u_dry for x in lawk], dtype=float)
+    pir2 = np.array([x.pir2 for x in lawk], dtype=float)
     cell_Vdry = (w_all * pir2[cell_law]) * u_dry[cell_law] if n_cells else np.zeros(0)
 
     # (over every face between two nodes: manifolds and check valves)

@@ -194,6 +194,9 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
     method = NODE_SOLVER if method is None else method
     if method not in ("sparse", "band"):
         raise ValueError(f"make_plan: method must be 'sparse' or 'band', not {method!r}")
+    indptr = np.asarray(indptr, dtype=np.int64)
+    indices = np.asarray(indices)
+    cell_offset = np.asarray(cell_offset, dtype=np.int64)
     n_nodes = n_p - n_cells
     n_ch = len(cell_offset) - 1
     cell_ch = np.repeat(np.arange(n_ch, dtype=np.int64), np.diff(cell_offset))
@@ -203,23 +206,23 @@ def make_plan(indptr, indices, n_cells, n_p, cell_offset, clusters=(),
     couples: list[dict] = [dict() for _ in range(n_ch)]   # node col -> {cell: pos}
     # the cell rows' entries, classified at once: diagonal, the channel's cell before and
     # after, a node column (the channel's ends, a valve control); any other cell is an error
-    p = np.arange(indptr[0], indptr[n_cells], dtype=np.int64)
-    i = np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(indptr[:n_cells + 1]))
-    j = np.asarray(indices[p], dtype=np.int64)
-    c = cell_ch[i]
-    is_d = j == i
-    is_l = (j == i - 1) & (j >= cell_offset[c])
-    is_u = (j == i + 1) & (j < cell_offset[c + 1])
-    pos_d[i[is_d]] = p[is_d]
-    pos_l[i[is_l]] = p[is_l]
-    pos_u[i[is_u]] = p[is_u]
-    rest = ~(is_d | is_l | is_u) & (j < n_p)
-    off = rest & (j < n_cells)
+    e_p = np.arange(indptr[0], indptr[n_cells], dtype=np.int64)          # entry
+    e_i = np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(indptr[:n_cells + 1]))
+    e_j = np.asarray(indices[e_p], dtype=np.int64)                       # its column
+    e_c = cell_ch[e_i]                                                   # its channel
+    is_d = e_j == e_i
+    is_l = (e_j == e_i - 1) & (e_j >= cell_offset[e_c])
+    is_u = (e_j == e_i + 1) & (e_j < cell_offset[e_c + 1])
+    pos_d[e_i[is_d]] = e_p[is_d]
+    pos_l[e_i[is_l]] = e_p[is_l]
+    pos_u[e_i[is_u]] = e_p[is_u]
+    rest = ~(is_d | is_l | is_u) & (e_j < n_p)
+    off = rest & (e_j < n_cells)
     if off.any():
         k = int(np.flatnonzero(off)[0])
-        raise ValueError(f"cell {i[k]} couples to cell {j[k]} outside its channel")
+        raise ValueError(f"cell {e_i[k]} couples to cell {e_j[k]} outside its channel")
     for k in np.flatnonzero(rest).tolist():
-        couples[c[k]].setdefault(int(j[k]) - n_cells, {})[int(i[k])] = int(p[k])
+        couples[e_c[k]].setdefault(int(e_j[k]) - n_cells, {})[int(e_i[k])] = int(e_p[k])
     kmax = max([len(d) for d in couples] + [1])
     ch_ncol = np.array([len(d) for d in couples], np.int64)
     ch_col = np.full((n_ch, kmax), -1, np.int64)

@@ -15,7 +15,8 @@ def apply_valves(net, chans, cell_offset, z_all, w_all, laws, node_slot, fL, fR,
                  edge_faces, cell_law, cell_beta, cell_ctrl, face_beta, face_ctrl) -> list:
     """Set the valve couplings of a discretisation in place (see the module docstring).
 
-    Appends one law per valve to ``laws`` and points the span's cells and faces at it.
+    Appends one law per valve to ``laws`` and points the span's cells and faces at it
+    (``fL``, ``fR``, ``flaw``, ``cell_*`` and ``face_*`` are arrays, set in place).
     Returns the valves' monitors (one dict per valve: its most squeezed cell, its law
     constants and closure thresholds), kept as ``System.valves``.
     """

@@ -29,6 +29,7 @@ def _mixed():
     net.add_channel("c1", "in", "a", length=20e-3, **CH)
     net.add_channel("c2", "a", "b", length=10e-3, radius=0.3e-3, compliance=1e-12, law="thin")
     net.add_channel("c3", "b", "out", length=15e-3, prewet=1e-6, **CH)
+    net.add_channel("c5", "b", "out", length=15e-3, prewet=-0.0, **CH)   # (U0 = -0.0)
     net.add_channel("dead", "a", "c", length=5e-3, **CH)          # sealed at c
     net.add_channel("c4", "b", "ch", length=8e-3, **CH)
     net.add_check_valve("cv", "ch", "out", conductance=1e-12, cracking_pressure=1e3)
@@ -38,8 +39,19 @@ def _mixed():
     return net, {"default": 6, "c1": [1.0, 2.0, 3.0, 1.0, 0.5], "dead": 1}
 
 
+def _manifolds_only():
+    net = pn.Network()
+    net.add_inlet("in", pressure=1e4)
+    net.add_outlet("out")
+    net.add_junction("j")
+    net.add_manifold("m1", "in", "j", length=1e-2, radius=1e-3)
+    net.add_manifold("m2", "j", "out", length=1e-2, radius=1e-3)
+    return net, 4
+
+
 CASES = {
     "mixed": _mixed,
+    "manifolds_only": _manifolds_only,
     "random": lambda: (random_network(3, n_channels=12, n_manifolds=5), 5),
     "random_pressure": lambda: (random_network(8, n_channels=9, n_manifolds=3,
                                                flow_inlet=False), 3),
@@ -168,19 +180,35 @@ def test_node_lists_and_boundary_indices(case):
             assert b == (bnd.index(names[0]) if names else -1)
 
 
-def test_law_constants_per_channel(case):
+def test_law_constants_per_channel_and_valve(case):
+    """Each channel's and each valve's law constants, to the bit (equal laws share their
+    evaluation: 0.0 and -0.0 are not equal here)."""
     net, s = case
     K = s.kern
+    assert len(s.laws) == len(s.channels) + len(s.valves) == K.law_U0.size
+    for li, law in enumerate(s.laws):
+        got = np.array([K.law_U0[li], K.law_alpha[li], K.law_Uc[li], K.law_Jc[li],
+                        K.law_Ic[li], K.law_k[li], K.law_pir2[li], float(K.law_thin[li])])
+        assert got.tobytes() == np.array(law.constants(), dtype=float).tobytes()
+        Ul, fc, PD = law.leak_constants()
+        assert (K.law_Ul[li], K.law_PD[li]) == (Ul, PD) and np.array_equal(K.law_fc[li], fc)
     for c, ch in enumerate(s.channels):
         law = net.law(ch)
-        U0, alpha, Uc, Jc, Ic, kc, pir2, thin = law.constants()
-        got = (K.law_U0[c], K.law_alpha[c], K.law_Uc[c], K.law_Jc[c], K.law_Ic[c],
-               K.law_k[c], K.law_pir2[c], float(K.law_thin[c]))
-        assert got == (U0, alpha, Uc, Jc, Ic, kc, pir2, thin)
+        assert s.laws[c] == law
+        assert np.array(law.constants()).tobytes() == np.array(s.laws[c].constants()).tobytes()
         o, e = s.cell_offset[c], s.cell_offset[c + 1]
         dry = s.w[o:e] * law.pir2 * float(law._eval(np.array([0.0]))[0][0])
         assert np.array_equal(K.cell_Vdry[o:e][K.cell_law[o:e] == c],
                               dry[K.cell_law[o:e] == c])
+
+
+def test_kernel_tables_are_contiguous_int64_float64_or_bool(case):
+    _, s = case
+    for name, v in zip(s.kern._fields, s.kern):
+        if isinstance(v, np.ndarray):
+            assert v.dtype in (np.int64, np.float64, np.bool_), name
+            assert v.flags.c_contiguous, name
+    assert s.kern.law_thin.dtype == np.bool_ and s.kern.face_kind.dtype == np.int64
 
 
 def test_dead_end_manifold_trees_hang_from_their_root_in_any_node_order():
@@ -223,3 +251,11 @@ def test_plan_rejects_a_cell_coupled_across_channels():
     indices = np.array([c for r in range(4) for c in rows[r]], dtype=np.int64)
     with pytest.raises(ValueError, match="cell 1 couples to cell 2 outside its channel"):
         make_plan(indptr, indices, 4, 4, np.array([0, 2, 4], dtype=np.int64))
+
+
+def test_plan_takes_lists_as_arrays():
+    indptr, indices, offs = [0, 2, 4, 6, 8], [0, 1, 0, 1, 2, 3, 2, 3], [0, 2, 4]
+    a = make_plan(indptr, indices, 4, 4, offs)
+    b = make_plan(np.array(indptr), np.array(indices), 4, 4, np.array(offs))
+    for x, y in zip(a, b):
+        assert np.array_equal(np.asarray(x), np.asarray(y))

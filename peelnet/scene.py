@@ -16,6 +16,7 @@ from __future__ import annotations
 import ast
 import copy
 import difflib
+import functools
 import math
 import operator
 import re
@@ -27,7 +28,7 @@ from .elements import EDGE_ELEMENTS, NODE_ELEMENTS
 from .errors import NetworkError, SceneError
 from .network import Network
 from .schedules import Constant, Function, Piecewise, Ramp, Schedule, Step
-from .units import to_si
+from .units import QuantityText, to_si
 
 try:  # Python 3.11+
     import tomllib
@@ -195,7 +196,14 @@ def _safe_eval(expr: str, env: dict):
             return _FUNCS[node.func.id](*[ev(a) for a in node.args])
         raise ValueError(f"unsupported expression {ast.unparse(node)!r}")
 
-    return ev(ast.parse(expr, mode="eval"))
+    return ev(_parsed(expr))
+
+
+@functools.lru_cache(maxsize=4096)
+def _parsed(expr: str):
+    """The syntax tree of a template expression (read-only; a repeat renders the same
+    expressions for every element)."""
+    return ast.parse(expr, mode="eval")
 
 
 #: Largest magnitude of an integer power in a template: "{9**9**9}" would otherwise
@@ -234,9 +242,19 @@ def _split_spec(body):
     return body, ""
 
 
+#: the text of each base unit a template produced (pint formats a unit in ~40 us; a
+#: 10^4-element repeat asks for the same one 2 x 10^4 times)
+_UNIT_TEXT: dict = {}
+
+
 def _quantity_text(q):
+    """SI text of a quantity (``"0.003 m"``), holding the quantity itself: reading it
+    back (:func:`peelnet.units.to_si`) takes the quantity instead of parsing the text."""
     q = q.to_base_units()
-    return f"{q.magnitude!r} {q.units:~}"
+    unit = _UNIT_TEXT.get(q.units)
+    if unit is None:
+        unit = _UNIT_TEXT.setdefault(q.units, f"{q.units:~}")
+    return QuantityText(f"{q.magnitude!r} {unit}", q)
 
 
 def _render(value, env, where, path):

@@ -87,6 +87,8 @@ def to_si(value, quantity: str, what: str, error: Callable[[str], Exception] = V
                     f"got {value!r}")
     if isinstance(value, numbers.Real):
         return float(value)
+    if type(value) is QuantityText:     # (a template's result: its quantity, not its text)
+        return _quantity_to_si(value.quantity, quantity, what, error, text=str(value))
     if isinstance(value, str):
         # scene files repeat the same strings thousands of times ("20 mm" in a 10^4
         # channel array): parse each (string, quantity) once; errors are not cached
@@ -102,6 +104,17 @@ def to_si(value, quantity: str, what: str, error: Callable[[str], Exception] = V
 
 
 _STR_CACHE: dict = {}
+
+
+class QuantityText(str):
+    """The text of a quantity that a scene template computed (``"0.003 m"``), carrying
+    that quantity: :func:`to_si` converts it without parsing the text again (~110 us
+    a parse; a 10^4-element repeat writes 2 x 10^4 positions)."""
+
+    def __new__(cls, text: str, quantity):
+        out = super().__new__(cls, text)
+        out.quantity = quantity
+        return out
 
 
 #: an exponent written in a quantity string: pint evaluates ``9**9**9`` exactly (a

@@ -69,6 +69,53 @@ channel = [{ name = "c{i}", from = "in", to = "j{i}" },
     assert net.node("j4")["pos"] == pytest.approx((8e-3, 0.0))
 
 
+def test_template_quantities_keep_their_value_and_are_checked():
+    """A template that computes a quantity gives its SI text, which carries the quantity:
+    the value is the one the text reads as (to the bit), its dimension is checked where
+    it is used, and a plain copy of the text reads the same."""
+    from peelnet.units import QuantityText, to_si
+
+    text = """
+[params]
+pitch = "0.7 mm"
+p = "3 kPa"
+[[inlet]]
+name = "in"
+pressure = "{p / 3}"
+[[outlet]]
+name = "out"
+[[junction]]
+name = "j"
+pos = ["{3 * pitch}", "{pitch / 7}"]
+[[channel]]
+name = "c1"
+from = "in"
+to = "j"
+length = "{29 * pitch}"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+[[channel]]
+name = "c2"
+from = "j"
+to = "out"
+length = "20 mm"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+"""
+    net = parse_scene(text, path="q.toml").network
+    from peelnet.scene import _param_env, _render
+    env = _param_env({"pitch": "0.7 mm"}, "q.toml")
+    rendered = _render("{29 * pitch}", env, "x", "q.toml")
+    assert isinstance(rendered, QuantityText) and rendered.endswith(" m")
+    assert to_si(rendered, "length", "x") == to_si(str(rendered), "length", "x")
+    assert net.edge("c1")["length"] == to_si(str(rendered), "length", "x")
+    assert net.node("j")["pos"] == (to_si(str(_render("{3 * pitch}", env, "x", "q")),
+                                     "length", "x"), pytest.approx(1e-4, rel=1e-15))
+    assert net.node("in")["schedule"](0) == pytest.approx(1e3, rel=1e-15)
+    msg = err(text.replace('length = "{29 * pitch}"', 'length = "{p * 2}"'))
+    assert "length" in msg and "expected a length" in msg and "6000.0" in msg
+
+
 def test_array_scene_is_compact():
     path = NETWORKS / "array120.toml"
     assert len(path.read_text().splitlines()) < 60

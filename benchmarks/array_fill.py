@@ -48,7 +48,7 @@ SCENE = ROOT / "networks" / "array120.toml"
 
 import peelnet as pn  # noqa: E402
 
-from _common import RESULTS, footer, median_time, time_at_error, write  # noqa: E402
+from _common import RESULTS, environment, footer, median_time, time_at_error, write  # noqa: E402
 
 T_END = 0.5
 T_CHECK = np.array([0.1, 0.15, 0.2, 0.3, 0.5])
@@ -339,10 +339,15 @@ def main(argv=None):
         return one(args.one, args.t_end)
     path = RESULTS / "array_fill.json"
     data = json.loads(path.read_text()) if path.exists() else {}
-    data.pop("environment", None)
+    # each part keeps the environment (commit) it was measured at: a run of one part
+    # does not relabel the others
+    old_env = data.pop("environment", None)
+    for v in data.values():
+        if isinstance(v, dict) and "environment" not in v and old_env is not None:
+            v["environment"] = old_env
     parts = ["wp", "skip", "scaling", "start"] if args.part == "all" else [args.part]
     for part in parts:
-        data[part] = globals()[f"part_{part}"](args)
+        data[part] = dict(globals()[f"part_{part}"](args), environment=environment())
         write("array_fill", data)
     plot(data)
     print(f"wrote {path}")

@@ -17,8 +17,9 @@ Cases (whole ``simulate`` calls, warm cache):
 * ``cascade`` -- ``networks/valve_cascade.toml`` (64 cells, 4.5 s), no saves.
 
     python benchmarks/compare_commits.py OLD NEW [--pairs 7] [--cases channel array cascade]
+        [--name compare_commits]
 
-Writes ``benchmarks/results/compare_commits.json``.
+Writes ``benchmarks/results/compare_commits.json`` (or ``NAME.json``).
 """
 
 from __future__ import annotations
@@ -88,6 +89,8 @@ def main(argv=None):
     ap.add_argument("--pairs", type=int, default=7)
     ap.add_argument("--inner", type=int, default=5)
     ap.add_argument("--cases", nargs="+", default=["channel", "array", "cascade"])
+    ap.add_argument("--name", default="compare_commits",
+                    help="JSON written: benchmarks/results/NAME.json (keep earlier runs)")
     args = ap.parse_args(argv)
     scratch = Path(tempfile.gettempdir()) / "peelnet_compare"
     scratch.mkdir(exist_ok=True)
@@ -115,7 +118,7 @@ def main(argv=None):
               f"{c['steps_old']} / {c['steps_new']}", flush=True)
     out["load_end"] = list(os.getloadavg())
     out["run_time_s"] = time.perf_counter() - t_run
-    dest = ROOT / "benchmarks" / "results" / "compare_commits.json"
+    dest = ROOT / "benchmarks" / "results" / f"{args.name}.json"
     dest.write_text(json.dumps(out, indent=1))
     print(f"wrote {dest}")
 

@@ -1,10 +1,11 @@
-"""How well the uniform mesh's front position is read off its cells: ``res.front`` (the
-compiled monitor's rule: ``p^3`` extrapolated to zero through the last two wet cells)
-against a volume-consistent estimate, on the dry full-law single channel of
+"""How well the uniform mesh's front position is read off its cells: extrapolating
+``p^3`` to zero through the last two wet cells (``res.front`` and the compiled front
+monitor up to 8ba033a) against a volume-consistent estimate (theirs since), on the dry
+full-law single channel of
 ``sundials_wp.py`` (front at 0.8 L, tight rtol 1e-8), errors against the similarity
 solution's front, per cell count.
 
-The volume estimate (a lead for the front monitor, not in the package): near a
+The volume estimate (``stepper._front_of``; here with scipy's root finder): near a
 porous-medium front ``p = c d^(1/3)`` (``d`` the distance to the front; any law with
 ``K ~ p^3`` as ``p -> 0``). Take cell ``i``, two cells behind the last wet one (wet: above
 ``rel`` times the first cell's pressure), and the fluid beyond it, ``V = sum_{j > i} p_j
@@ -38,6 +39,18 @@ CELLS = [16, 32, 64, 128, 256, 512]
 RELS = [0.03, 0.1, 0.3]
 
 
+def p3_front(p, z, w, pwet, rel):
+    """The rule ``res.front`` had up to 8ba033a: ``p^3`` extrapolated to zero through the
+    last two wet cells."""
+    wet = p > max(pwet, rel * p[0])
+    k = int(np.argmin(wet)) if not wet.all() else p.size
+    a = k - 1
+    if a >= 1 and p[a - 1] > p[a]:
+        va, vb = p[a] ** 3, p[a - 1] ** 3
+        return float(z[a] + (z[a] - z[a - 1]) * va / (vb - va))
+    return float(z[a] + 0.5 * w[a])
+
+
 def volume_front(p, w, pwet, rel):
     """The volume-consistent front (m from the start) of one profile, or nan when there
     are fewer than three wet cells."""
@@ -62,11 +75,14 @@ def main():
     for n in CELLS:
         res = pn.simulate(net, t_end, cells=n, rtol=1e-8, save_at=[t_end])
         p, w = res.pressure("c")[-1], res.widths("c")
+        z, pw = res.z("c"), res.meta["p_wet"]
         row = dict(cells=n, res_front=abs(float(res.front("c")[-1]) - zf) / L,
-                   volume={str(rel): abs(volume_front(p, w, res.meta["p_wet"], rel) - zf) / L
+                   p3={str(rel): abs(p3_front(p, z, w, pw, rel) - zf) / L for rel in RELS},
+                   volume={str(rel): abs(volume_front(p, w, pw, rel) - zf) / L
                            for rel in RELS})
         rows.append(row)
-        print(f"{n:4d} cells: res.front {row['res_front']:.2e}, volume estimate "
+        print(f"{n:4d} cells: res.front {row['res_front']:.2e}, p^3 rule {row['p3']['0.03']:.2e}"
+              ", volume estimate "
               + ", ".join(f"rel {k} {v:.2e}" for k, v in row["volume"].items()), flush=True)
     write("front_estimate", dict(case=dict(CHANNEL, t_end=t_end, z_f=zf), rtol=1e-8,
                                  command="python benchmarks/front_estimate.py", rows=rows))

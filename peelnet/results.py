@@ -115,39 +115,33 @@ def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
     The wet region attached to the start (or, if the start is dry, to the end) is
     followed to its first dry cell; a cell is wet above ``pwet`` and above ``rel`` times
     the pressure of the first cell on that side, which leaves out the partly filled front
-    cell and its precursor. ``p^3`` -- linear in distance near a porous-medium front -- is
-    extrapolated to zero through the last two wet cells. Rows with no dry cell give
-    ``nan``; rows with no wet cell give 0 (or ``length`` when the end node is the one at
-    higher pressure). This is the Python twin of the compiled front monitor.
+    cell and its precursor. The front is then placed as the compiled front monitor
+    places it (``stepper._front_of``, called here): so that ``p = c d^(1/3)`` -- the
+    profile at a porous-medium front -- holds the cell two behind the last wet one and
+    the fluid beyond it (``p^3`` extrapolated through the last two wet cells when there
+    are fewer than three). Rows with no dry cell give ``nan``; rows with no wet cell give
+    0 (or ``length`` when the end node is the one at higher pressure).
     """
-    from .stepper import FRONT_REL
+    from .stepper import FRONT_REL, _front_of
 
     rel = FRONT_REL if rel is None else rel
     p = np.atleast_2d(np.asarray(p, float))
+    z = np.ascontiguousarray(z, dtype=float)
+    w = np.ascontiguousarray(w, dtype=float)
     n_s, n = p.shape
     out = np.full(n_s, np.nan)
     for s in range(n_s):
-        row = p[s]
+        row = np.ascontiguousarray(p[s])
         if np.all(row > pwet):
             continue
         if row[0] > pwet:
             wet = row > max(pwet, rel * row[0])
             k = int(np.argmin(wet)) if not wet.all() else n
-            a = k - 1
-            if a >= 1 and row[a - 1] > row[a]:
-                va, vb = row[a] ** 3, row[a - 1] ** 3
-                out[s] = z[a] + (z[a] - z[a - 1]) * va / (vb - va)
-            else:
-                out[s] = z[a] + 0.5 * w[a]
+            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), True, float(pwet))
         elif row[-1] > pwet:
             wet = (row > max(pwet, rel * row[-1]))[::-1]
             k = int(np.argmin(wet)) if not wet.all() else n
-            a = n - k
-            if a + 1 < n and row[a + 1] > row[a]:
-                va, vb = row[a] ** 3, row[a + 1] ** 3
-                out[s] = z[a] - (z[a + 1] - z[a]) * va / (vb - va)
-            else:
-                out[s] = z[a] - 0.5 * w[a]
+            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), False, float(pwet))
         else:
             hi_end = (p_end is not None and p_start is not None and p_end[s] > p_start[s])
             out[s] = length if hi_end else 0.0

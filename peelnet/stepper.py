@@ -127,8 +127,9 @@ MAX_BREACH = 4
 
 #: A cell counts as wet for front tracking above this fraction of the pressure at the
 #: channel end being filled: it skips the partly filled front cell and its precursor,
-#: whose p^3 lies below the linear front profile (measured: 0.09 cells worst error
-#: against the similarity solution, ``tests/test_similarity.py``).
+#: whose p^3 lies below the linear front profile (:func:`_front_of` places the front
+#: from the cell two behind the last wet one and the fluid beyond it;
+#: ``benchmarks/front_estimate.py`` measured 0.03 and 0.1 alike, 0.3 worse at 32-64 cells).
 FRONT_REL = 0.03
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
@@ -140,7 +141,7 @@ Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
 #: interpolated outputs: all requested times, and a buffer of rows (time, pressures,
 #: booked volumes, boundary volumes) drained by the driver
 Out = namedtuple("Out", ["times", "T", "Y", "V", "B", "Q"])
-Mon = namedtuple("Mon", ["ch_off", "z_end", "w_first", "w_last", "cell_z", "k_s", "k_e",
+Mon = namedtuple("Mon", ["ch_off", "z_end", "cell_z", "k_s", "k_e",
                          "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
                          # valves: centre cell, control slot, squeeze, law constants, floor,
                          # closure thresholds (closed at >= v_close, open again at <= v_open)
@@ -857,32 +858,87 @@ def _ydot(K, LP, LW, Wk, cnt, n_p):
 
 
 @jit
-def _front_of(P, o, e, z, wlast, k, from_start):
-    """Sub-cell front position from the channel start, given the first dry cell ``k``.
+def _front_h_inverse(r):
+    """The ``x >= 0`` with ``h(x) = x^(4/3) / ((x + 1)^(4/3) - x^(4/3)) = r``: the fluid
+    beyond a cell, in units of the cell's own (pressure x width), as a function of the
+    front's distance beyond that cell in cell widths, for ``p = c d^(1/3)``. ``h`` rises
+    from 0 like ``x^(4/3)`` and like ``3x/4 - 1/8`` for large ``x``; Newton, kept inside
+    its bracket by bisection."""
+    if not r > 0.0:
+        return 0.0
+    lo, hi = 0.0, 4.0 * (r + 1.0)
+    x = r ** 0.75 if r < 0.5 else (r + 0.125) / 0.75
+    for _ in range(60):
+        a = x ** (1.0 / 3.0)
+        b = (x + 1.0) ** (1.0 / 3.0)
+        N = x * a
+        D = (x + 1.0) * b - N
+        f = N / D - r
+        if f > 0.0:
+            hi = x
+        else:
+            lo = x
+        df = (4.0 / 3.0) * (a * D - N * (b - a)) / (D * D)
+        xn = x - f / df if df > 0.0 else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) <= 1e-14 * x:
+            return xn
+        x = xn
+    return x
 
-    ``p^3`` (linear in distance near a porous-medium front) is extrapolated to zero
-    through the last two wet cells; beyond the channel when every cell is wet.
+
+@jit
+def _front_of(P, o, e, z, W, k, from_start, pwet):
+    """Sub-cell front position from the channel start, given the first dry cell ``k``
+    (counted from the filling end).
+
+    Near a porous-medium front ``p = c d^(1/3)`` (``d`` the distance to the front; any
+    law with ``K ~ p^3`` as ``p -> 0``, the stored area linear in ``p``). With three or
+    more wet cells the front is placed so that this profile holds cell ``i`` -- two
+    behind the last wet one -- at its (cell average) pressure and the fluid beyond it,
+    ``sum max(p_j, 0) w_j`` up to the first cell at or below ``pwet``, exactly
+    (:func:`_front_h_inverse`); measured on the dry single channel
+    (``benchmarks/front_estimate.py``) this is 3-12x closer to the exact front than
+    extrapolating ``p^3`` through the last two wet cells, which is kept for one or two
+    wet cells. Beyond the channel when every cell is wet.
     """
+    n = e - o
     if from_start:
         if k == 0:
             return 0.0
+        if k >= 3:
+            i = o + k - 3
+            vt = 0.0
+            for j in range(i + 1, e):
+                if j >= o + k and not P[j] > pwet:
+                    break
+                vt += max(P[j], 0.0) * W[j]
+            return z[i] + 0.5 * W[i] + _front_h_inverse(vt / (P[i] * W[i])) * W[i]
         a = o + k - 1
         va = P[a] ** 3
         if k >= 2:
             vb = P[a - 1] ** 3
             if vb > va:
                 return z[a] + (z[a] - z[a - 1]) * va / (vb - va)
-        return z[a] + 0.5 * wlast
-    n = e - o
+        return z[a] + 0.5 * W[a]
     if k == 0:
-        return z[e - 1] + 0.5 * wlast
+        return z[e - 1] + 0.5 * W[e - 1]
+    if k >= 3:
+        i = e - k + 2
+        vt = 0.0
+        for j in range(i - 1, o - 1, -1):
+            if j < e - k and not P[j] > pwet:
+                break
+            vt += max(P[j], 0.0) * W[j]
+        return z[i] - 0.5 * W[i] - _front_h_inverse(vt / (P[i] * W[i])) * W[i]
     a = e - k
     va = P[a] ** 3
     if k >= 2:
         vb = P[a + 1] ** 3
         if vb > va:
             return z[a] - (z[a + 1] - z[a]) * va / (vb - va)
-    return z[a] - 0.5 * (z[o + 1] - z[o] if n > 1 else 0.0)
+    return z[a] - 0.5 * W[a]
 
 
 @jit
@@ -922,18 +978,18 @@ def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
         done = Mo.done_s if side == 0 else Mo.done_e
         if done[c] != 0:
             continue
-        # once the last cell counts as wet it may still be the partly filled front cell:
-        # extrapolate through the two cells before it
+        # the first dry cell from the filling end (incremental); the front from the cells
+        # behind it and the fluid beyond them (_front_of)
         if side == 0:
             k = _scan(P, o, 1, n, Mo.k_s[c], pwet, rel)
             Mo.k_s[c] = k
-            f = _front_of(P, o, e, Mo.cell_z, Mo.w_last[c], min(k, n - 1), True)
+            f = _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), True, pwet)
             prev = Mo.f_s[c]
             far_low = n < 2 or P[e - 1] <= P[e - 2]
         else:
             k = _scan(P, e - 1, -1, n, Mo.k_e[c], pwet, rel)
             Mo.k_e[c] = k
-            f = L - _front_of(P, o, e, Mo.cell_z, Mo.w_first[c], min(k, n - 1), False)
+            f = L - _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), False, pwet)
             prev = Mo.f_e[c]
             far_low = n < 2 or P[o] <= P[o + 1]
         if k == 0:

@@ -192,7 +192,7 @@ def empty_active(system) -> "object":
 
 
 #: monitor fields every stepper of a system shares (read-only geometry)
-_MON_SHARED = frozenset(("ch_off", "z_end", "w_first", "w_last", "cell_z", "v_cell", "v_ctrl",
+_MON_SHARED = frozenset(("ch_off", "z_end", "cell_z", "v_cell", "v_ctrl",
                          "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul", "v_close", "v_open"))
 
 
@@ -219,8 +219,6 @@ class _StepperTemplate:
         self.mon = S.Mon(
             ch_off=co.copy(), z_end=np.array([sysm.network.edge(c)["length"]
                                               for c in sysm.channels], dtype=float),
-            w_first=np.array([sysm.w[co[c]] for c in range(n_ch)], dtype=float),
-            w_last=np.array([sysm.w[co[c + 1] - 1] for c in range(n_ch)], dtype=float),
             cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
             f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
             done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),

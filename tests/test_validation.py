@@ -56,7 +56,9 @@ def test_front_and_profile_converge_to_similarity(similarity):
 
     Measured (rtol 1e-6): N=32 1.15e-3, 64 4.2e-4, 128 1.5e-4, 256 6.8e-5 -> order ~1.4,
     the R1-like order a uniform mesh allows at a degenerate front (DESIGN 1.7).
-    Front: 9e-3, 4e-3, 2.1e-3, 7.8e-4 (relative).
+    Front (relative, the volume-consistent rule of stepper._front_of): 9.8e-4, 4.2e-4,
+    1.7e-4, 9.5e-5, order 1.14 (extrapolating p^3 through the last two wet cells gave
+    9e-3, 4e-3, 2.1e-3, 7.8e-4).
     """
     ts = np.linspace(0.1, 0.2, 41)
     ns = [32, 64, 128, 256]
@@ -78,7 +80,7 @@ def test_front_and_profile_converge_to_similarity(similarity):
     assert 1.2 < q < 1.7, (q, l1)
     assert l1[-1] < 1.4e-4
     assert order(ns, fr) > 0.9
-    assert fr[-1] < 2e-3
+    assert fr[0] < 1.5e-3 and fr[-1] < 1.5e-4
 
 
 @pytest.mark.parametrize("method, expected", [("euler", 1.0), ("bdf2", 2.0)])
@@ -97,12 +99,15 @@ def test_time_order(method, expected):
     assert abs(q - expected) < 0.3, (q, errs)
 
 
-@pytest.mark.parametrize("end", ["sealed", "outlet"])
-def test_front_arrival_event_matches_similarity(similarity, end):
+@pytest.mark.parametrize("end, tol", [("sealed", 5e-4), ("outlet", 2.5e-3)])
+def test_front_arrival_event_matches_similarity(similarity, end, tol):
     """The front reaches the channel end at t = (L/eta_f)^2 (self-similar until then);
-    the event time is interpolated inside the step. Measured relative error, first order
-    in the cell size: sealed end 3.9e-3 / 1.9e-3 / 8.9e-4 / 4.0e-4 and outlet
-    7.8e-3 / 3.9e-3 / 2.0e-3 / 9.6e-4 for 32 / 64 / 128 / 256 cells."""
+    the event time is interpolated inside the step. Measured relative error (late),
+    first order in the cell size: sealed end 9.3e-4 / 4.4e-4 / 2.1e-4 / 9.0e-5 and
+    outlet 6.2e-3 / 3.1e-3 / 1.6e-3 / 7.6e-4 for 32 / 64 / 128 / 256 cells (the outlet
+    pulls the last cells' profile off ``p ~ d^(1/3)``); extrapolating p^3 through the
+    last two wet cells gave 3.9e-3 / 1.9e-3 / 8.9e-4 / 4.0e-4 and 7.8e-3 / 3.9e-3 /
+    2.0e-3 / 9.6e-4."""
     L = 20e-3
     net = pn.Network(viscosity=MU, contact_gap=1e-13)
     net.add_inlet("in", pressure=P0)
@@ -115,7 +120,7 @@ def test_front_arrival_event_matches_similarity(similarity, end):
     res = pn.simulate(net, 1.5 * t_arr, cells=128, rtol=1e-5)
     ev = res.events.where("front_reached", "end")
     assert len(ev) == 1 and ev[0].via == "c"
-    assert ev[0].time == pytest.approx(t_arr, rel=4e-3)
+    assert ev[0].time == pytest.approx(t_arr, rel=tol)
     # and no spurious arrival reported at the inlet
     assert len(res.events.where("front_reached", "in")) == 0
 
@@ -175,3 +180,30 @@ def test_variable_order_bdf_converges_with_tolerance():
     assert errs[2] < 1e-6
     _, b2 = filling(64, method="bdf2", rtol=1e-5, save_at=[0.1])
     assert errs[1] < np.abs(b2.pressure("c")[-1] - pr).mean() / P0
+
+
+def test_front_rule_is_exact_on_the_front_profile():
+    """stepper._front_of places the front exactly (1e-12) on cell averages of the
+    porous-medium front profile p = c d^(1/3), from either end and on uneven cells; its
+    root h^-1 inverts h to 1e-13 over six decades."""
+    from peelnet.results import front_positions
+    from peelnet.stepper import _front_h_inverse
+
+    for x in np.geomspace(1e-4, 1e2, 25):
+        r = x ** (4 / 3) / ((x + 1) ** (4 / 3) - x ** (4 / 3))
+        assert _front_h_inverse(r) == pytest.approx(x, rel=1e-13)
+    assert _front_h_inverse(0.0) == 0.0
+    rng = np.random.default_rng(4)
+    L, c = 20e-3, 3e4 / (20e-3) ** (1 / 3)
+    for widths in (np.full(40, 1.0), rng.uniform(0.5, 2.0, 40)):
+        w = widths * L / widths.sum()
+        edges = np.concatenate([[0.0], np.cumsum(w)])
+        z = 0.5 * (edges[1:] + edges[:-1])
+        for s in (0.31 * L, 0.5 * L, 0.77 * L):
+            d0, d1 = np.maximum(s - edges[:-1], 0), np.maximum(s - edges[1:], 0)
+            p = c * 0.75 * (d0 ** (4 / 3) - d1 ** (4 / 3)) / w       # exact cell averages
+            got = front_positions(p, z, w, L, 1.0)[0]
+            assert got == pytest.approx(s, rel=1e-12)
+            # the same channel filled from its end
+            got = front_positions(p[::-1].copy(), L - z[::-1], w[::-1].copy(), L, 1.0)[0]
+            assert got == pytest.approx(L - s, rel=1e-12)

@@ -137,11 +137,13 @@ def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
         if row[0] > pwet:
             wet = row > max(pwet, rel * row[0])
             k = int(np.argmin(wet)) if not wet.all() else n
-            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), True, float(pwet))
+            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), True, float(pwet),
+                                 True)
         elif row[-1] > pwet:
             wet = (row > max(pwet, rel * row[-1]))[::-1]
             k = int(np.argmin(wet)) if not wet.all() else n
-            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), False, float(pwet))
+            out[s] = _front_of(row, 0, n, z, w, min(k, n - 1), False, float(pwet),
+                                 True)
         else:
             hi_end = (p_end is not None and p_start is not None and p_end[s] > p_start[s])
             out[s] = length if hi_end else 0.0

@@ -131,6 +131,13 @@ MAX_BREACH = 4
 #: from the cell two behind the last wet one and the fluid beyond it;
 #: ``benchmarks/front_estimate.py`` measured 0.03 and 0.1 alike, 0.3 worse at 32-64 cells).
 FRONT_REL = 0.03
+#: The front monitor places the front by its volume rule (:func:`_front_of`) once the
+#: first dry cell is this many cells from the channel's other end, and by the cheaper
+#: ``p^3`` rule before (it then only needs to know that the front has not arrived; the
+#: volume rule's Newton made the 120-array 7% slower when run for every channel at
+#: every step): the arrival time is interpolated between two volume-rule positions
+#: unless a step crosses these cells at once.
+FRONT_NEAR = 4
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
                            "R", "dx", "y", "ypred", "err", "Vhist", "scale", "ydot",
@@ -869,8 +876,8 @@ def _front_h_inverse(r):
     lo, hi = 0.0, 4.0 * (r + 1.0)
     x = r ** 0.75 if r < 0.5 else (r + 0.125) / 0.75
     for _ in range(60):
-        a = x ** (1.0 / 3.0)
-        b = (x + 1.0) ** (1.0 / 3.0)
+        a = np.cbrt(x)
+        b = np.cbrt(x + 1.0)
         N = x * a
         D = (x + 1.0) * b - N
         f = N / D - r
@@ -889,7 +896,7 @@ def _front_h_inverse(r):
 
 
 @jit
-def _front_of(P, o, e, z, W, k, from_start, pwet):
+def _front_of(P, o, e, z, W, k, from_start, pwet, volume):
     """Sub-cell front position from the channel start, given the first dry cell ``k``
     (counted from the filling end).
 
@@ -901,13 +908,15 @@ def _front_of(P, o, e, z, W, k, from_start, pwet):
     (:func:`_front_h_inverse`); measured on the dry single channel
     (``benchmarks/front_estimate.py``) this is 3-12x closer to the exact front than
     extrapolating ``p^3`` through the last two wet cells, which is kept for one or two
-    wet cells. Beyond the channel when every cell is wet.
+    wet cells. Beyond the channel when every cell is wet. ``volume=False`` takes the
+    ``p^3`` rule throughout (the monitor's, while the front is far from the channel's
+    other end: there it only needs to know that the front has not arrived).
     """
     n = e - o
     if from_start:
         if k == 0:
             return 0.0
-        if k >= 3:
+        if k >= 3 and volume:
             i = o + k - 3
             vt = 0.0
             for j in range(i + 1, e):
@@ -924,7 +933,7 @@ def _front_of(P, o, e, z, W, k, from_start, pwet):
         return z[a] + 0.5 * W[a]
     if k == 0:
         return z[e - 1] + 0.5 * W[e - 1]
-    if k >= 3:
+    if k >= 3 and volume:
         i = e - k + 2
         vt = 0.0
         for j in range(i - 1, o - 1, -1):
@@ -983,13 +992,15 @@ def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
         if side == 0:
             k = _scan(P, o, 1, n, Mo.k_s[c], pwet, rel)
             Mo.k_s[c] = k
-            f = _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), True, pwet)
+            f = _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), True, pwet,
+                          k >= n - FRONT_NEAR)
             prev = Mo.f_s[c]
             far_low = n < 2 or P[e - 1] <= P[e - 2]
         else:
             k = _scan(P, e - 1, -1, n, Mo.k_e[c], pwet, rel)
             Mo.k_e[c] = k
-            f = L - _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), False, pwet)
+            f = L - _front_of(P, o, e, Mo.cell_z, K.cell_w, min(k, n - 1), False, pwet,
+                              k >= n - FRONT_NEAR)
             prev = Mo.f_e[c]
             far_low = n < 2 or P[o] <= P[o + 1]
         if k == 0:

@@ -912,7 +912,6 @@ def _front_of(P, o, e, z, W, k, from_start, pwet, volume):
     ``p^3`` rule throughout (the monitor's, while the front is far from the channel's
     other end: there it only needs to know that the front has not arrived).
     """
-    n = e - o
     if from_start:
         if k == 0:
             return 0.0

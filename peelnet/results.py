@@ -115,8 +115,8 @@ def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
     The wet region attached to the start (or, if the start is dry, to the end) is
     followed to its first dry cell; a cell is wet above ``pwet`` and above ``rel`` times
     the pressure of the first cell on that side, which leaves out the partly filled front
-    cell and its precursor. The front is then placed as the compiled front monitor
-    places it (``stepper._front_of``, called here): so that ``p = c d^(1/3)`` -- the
+    cell and its precursor. The front is then placed by ``stepper._front_of`` (compiled;
+    the front monitor's rule near a channel's far end): so that ``p = c d^(1/3)`` -- the
     profile at a porous-medium front -- holds the cell two behind the last wet one and
     the fluid beyond it (``p^3`` extrapolated through the last two wet cells when there
     are fewer than three). Rows with no dry cell give ``nan``; rows with no wet cell give
@@ -129,6 +129,9 @@ def front_positions(p, z, w, length, pwet, p_start=None, p_end=None, rel=None):
     z = np.ascontiguousarray(z, dtype=float)
     w = np.ascontiguousarray(w, dtype=float)
     n_s, n = p.shape
+    if z.shape != (n,) or w.shape != (n,):
+        raise ValueError(f"front_positions: z and w must have one value per cell ({n}), "
+                         f"got shapes {z.shape} and {w.shape}")
     out = np.full(n_s, np.nan)
     for s in range(n_s):
         row = np.ascontiguousarray(p[s])

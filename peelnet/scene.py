@@ -14,7 +14,6 @@ See the README ("Scene format") for the full reference; ``networks/`` holds exam
 from __future__ import annotations
 
 import ast
-import copy
 import difflib
 import functools
 import math
@@ -465,7 +464,7 @@ def _value(kind, value, key, where, ctx, table_kind):
         if choices and value not in choices:
             raise ctx.err(where, f"must be one of {', '.join(map(repr, choices))}, got "
                           f"{value!r}{_closest(value, choices)}")
-        return value
+        return str(value)           # (a template's quantity text becomes plain text)
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise ctx.err(where, f"must be an integer, got {value!r}")

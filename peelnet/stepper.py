@@ -133,9 +133,10 @@ MAX_BREACH = 4
 FRONT_REL = 0.03
 #: The front monitor places the front by its volume rule (:func:`_front_of`) once the
 #: first dry cell is this many cells from the channel's other end, and by the cheaper
-#: ``p^3`` rule before (it then only needs to know that the front has not arrived; the
-#: volume rule's Newton made the 120-array 7% slower when run for every channel at
-#: every step): the arrival time is interpolated between two volume-rule positions
+#: ``p^3`` rule before (the volume rule's Newton made the 120-array 7% slower when run
+#: for every channel at every step). Before, the monitor only has to know that the
+#: front has not arrived, and the ``p^3`` rule, capped at the first dry cell, cannot
+#: say it has; the arrival time is interpolated between two volume-rule positions
 #: unless a step crosses these cells at once.
 FRONT_NEAR = 4
 
@@ -878,14 +879,15 @@ def _front_h_inverse(r):
     for _ in range(60):
         a = np.cbrt(x)
         b = np.cbrt(x + 1.0)
+        ba = 1.0 / (a * a + a * b + b * b)       # b - a, without cancellation (b^3 - a^3 = 1)
         N = x * a
-        D = (x + 1.0) * b - N
+        D = b + x * ba                           # (x + 1) b - x a
         f = N / D - r
         if f > 0.0:
             hi = x
         else:
             lo = x
-        df = (4.0 / 3.0) * (a * D - N * (b - a)) / (D * D)
+        df = (4.0 / 3.0) * (a * D - N * ba) / (D * D)
         xn = x - f / df if df > 0.0 else 0.5 * (lo + hi)
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
@@ -901,16 +903,18 @@ def _front_of(P, o, e, z, W, k, from_start, pwet, volume):
     (counted from the filling end).
 
     Near a porous-medium front ``p = c d^(1/3)`` (``d`` the distance to the front; any
-    law with ``K ~ p^3`` as ``p -> 0``, the stored area linear in ``p``). With three or
-    more wet cells the front is placed so that this profile holds cell ``i`` -- two
-    behind the last wet one -- at its (cell average) pressure and the fluid beyond it,
-    ``sum max(p_j, 0) w_j`` up to the first cell at or below ``pwet``, exactly
-    (:func:`_front_h_inverse`); measured on the dry single channel
-    (``benchmarks/front_estimate.py``) this is 3-12x closer to the exact front than
-    extrapolating ``p^3`` through the last two wet cells, which is kept for one or two
-    wet cells. Beyond the channel when every cell is wet. ``volume=False`` takes the
-    ``p^3`` rule throughout (the monitor's, while the front is far from the channel's
-    other end: there it only needs to know that the front has not arrived).
+    law with ``K ~ p^3`` as ``p -> 0``). With three or more wet cells the front is placed
+    so that this profile holds cell ``i`` -- two behind the last wet one -- at its (cell
+    average) pressure and ``sum max(p_j, 0) w_j`` beyond it, up to the first cell at or
+    below ``pwet``, exactly (:func:`_front_h_inverse`; that sum is the fluid beyond,
+    over the area's slope, where the area is linear in ``p``: not inside a valve's
+    span). Measured on the dry single channel (``benchmarks/front_estimate.py``) this is
+    3-12x closer to the exact front than extrapolating ``p^3`` through the last two wet
+    cells, which is kept for one or two wet cells and for ``volume=False`` (the
+    monitor's choice while the front is far from the channel's other end), capped at
+    the far face of the first dry cell: two wet cells of nearly equal pressure -- an
+    inflated valve span -- extrapolate without bound (a false arrival at 0.57 L, and
+    the real one lost). Beyond the channel when every cell is wet.
     """
     if from_start:
         if k == 0:
@@ -928,7 +932,10 @@ def _front_of(P, o, e, z, W, k, from_start, pwet, volume):
         if k >= 2:
             vb = P[a - 1] ** 3
             if vb > va:
-                return z[a] + (z[a] - z[a - 1]) * va / (vb - va)
+                f = z[a] + (z[a] - z[a - 1]) * va / (vb - va)
+                if a + 1 < e:
+                    f = min(f, z[a + 1] + 0.5 * W[a + 1])    # the first dry cell's far face
+                return f
         return z[a] + 0.5 * W[a]
     if k == 0:
         return z[e - 1] + 0.5 * W[e - 1]
@@ -945,7 +952,10 @@ def _front_of(P, o, e, z, W, k, from_start, pwet, volume):
     if k >= 2:
         vb = P[a + 1] ** 3
         if vb > va:
-            return z[a] - (z[a + 1] - z[a]) * va / (vb - va)
+            f = z[a] - (z[a + 1] - z[a]) * va / (vb - va)
+            if a - 1 >= o:
+                f = max(f, z[a - 1] - 0.5 * W[a - 1])        # the first dry cell's far face
+            return f
     return z[a] - 0.5 * W[a]
 
 

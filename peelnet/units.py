@@ -116,6 +116,9 @@ class QuantityText(str):
         out.quantity = quantity
         return out
 
+    def __reduce__(self):
+        return (str, (str(self),))       # a copy or a pickle is the plain text
+
 
 #: an exponent written in a quantity string: pint evaluates ``9**9**9`` exactly (a
 #: 370-million-digit integer, minutes) before anything could check it

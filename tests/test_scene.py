@@ -114,6 +114,16 @@ compliance = "2.11 mm^2/MPa"
     assert net.node("in")["schedule"](0) == pytest.approx(1e3, rel=1e-15)
     msg = err(text.replace('length = "{29 * pitch}"', 'length = "{p * 2}"'))
     assert "length" in msg and "expected a length" in msg and "6000.0" in msg
+    # a copy or a pickle is the plain text; a name from a template is plain text
+    import copy
+    import pickle
+
+    for dup in (copy.copy(rendered), copy.deepcopy(rendered), pickle.loads(pickle.dumps(rendered))):
+        assert type(dup) is str and dup == rendered
+    named = parse_scene(text.replace('name = "j"', 'name = "{pitch}"').replace(
+        'to = "j"', 'to = "{pitch}"').replace('from = "j"', 'from = "{pitch}"'), path="q.toml")
+    assert all(type(n) is str for n in named.network.graph.nodes)
+    pickle.loads(pickle.dumps(named.network))
 
 
 def test_array_scene_is_compact():

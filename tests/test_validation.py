@@ -185,12 +185,14 @@ def test_variable_order_bdf_converges_with_tolerance():
 def test_front_rule_is_exact_on_the_front_profile():
     """stepper._front_of places the front exactly (1e-12) on cell averages of the
     porous-medium front profile p = c d^(1/3), from either end and on uneven cells; its
-    root h^-1 inverts h to 1e-13 over six decades."""
+    root h^-1 inverts h to 1e-13 over twelve decades."""
     from peelnet.results import front_positions
     from peelnet.stepper import _front_h_inverse
 
-    for x in np.geomspace(1e-4, 1e2, 25):
-        r = x ** (4 / 3) / ((x + 1) ** (4 / 3) - x ** (4 / 3))
+    for x in np.geomspace(1e-4, 1e8, 37):
+        # (x + 1)^(4/3) - x^(4/3) without cancellation, as the kernel takes it
+        ca, cb = np.cbrt(x), np.cbrt(x + 1)
+        r = x * ca / (cb + x / (ca * ca + ca * cb + cb * cb))
         assert _front_h_inverse(r) == pytest.approx(x, rel=1e-13)
     assert _front_h_inverse(0.0) == 0.0
     rng = np.random.default_rng(4)
@@ -207,3 +209,28 @@ def test_front_rule_is_exact_on_the_front_profile():
             # the same channel filled from its end
             got = front_positions(p[::-1].copy(), L - z[::-1], w[::-1].copy(), L, 1.0)[0]
             assert got == pytest.approx(L - s, rel=1e-12)
+
+
+def test_an_inflated_valve_span_is_no_arrival():
+    """A dry channel with a valve half way: while the front crosses the squeezed span two
+    wet cells have nearly equal pressure, and extrapolating p^3 through them put the
+    front at 1.18 L -- a false arrival at 0.043 s, the real one (at ~0.21 s) then lost.
+    One arrival, when the front (res.front) has reached the end."""
+    from peelnet.results import front_positions
+
+    net = pn.Network()
+    net.add_inlet("in", pressure=30e3)
+    net.add_junction("end")
+    net.add_inlet("ctl", pressure=15e3)
+    net.add_channel("c", "in", "end", length=20e-3, radius=0.25e-3, compliance=2.11e-12)
+    net.add_valve("v", "c", (0.5, 0.7), "ctl", 1.0)
+    ts = np.linspace(0.0, 0.3, 61)
+    res = pn.simulate(net, 0.3, cells=40, save_at=ts)
+    ev = res.events.where("front_reached", "end")
+    assert len(ev) == 1
+    front = res.front("c")
+    before = res.t < ev[0].time
+    assert np.nanmax(front[before]) < 20e-3 and np.nanmax(front[before]) > 0.9 * 20e-3
+    assert ev[0].time > 0.15
+    with pytest.raises(ValueError, match="one value per cell"):
+        front_positions(res.pressure("c"), res.z("c")[:6], res.widths("c")[:6], 20e-3, 1.0)

@@ -136,8 +136,8 @@ FRONT_REL = 0.03
 #: ``p^3`` rule before (the volume rule's Newton made the 120-array 7% slower when run
 #: for every channel at every step). Before, the monitor only has to know that the
 #: front has not arrived, and the ``p^3`` rule, capped at the first dry cell, cannot
-#: say it has; the arrival time is interpolated between two volume-rule positions
-#: unless a step crosses these cells at once.
+#: say it has; the arrival time is then found by the volume rule alone, on the step's
+#: polynomial (:func:`_event_time`).
 FRONT_NEAR = 4
 
 Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", "cJ", "Jd",
@@ -976,17 +976,128 @@ def _scan(P, first, step, n, k, pwet, rel):
 
 
 @jit
-def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
+def _lagrange(Tn, m, tau, lw):
+    """Weights ``lw[0..m]`` of the polynomial through the history times ``Tn[0..m]``
+    at ``tau``."""
+    for j in range(m + 1):
+        w = 1.0
+        for i in range(m + 1):
+            if i != j:
+                w *= (tau - Tn[i]) / (Tn[j] - Tn[i])
+        lw[j] = w
+
+
+@jit
+def _interp(H, lw, m, i):
+    """Column ``i`` of the history rows ``H[0..m]`` at the weights ``lw``, kept within
+    the range of the values it interpolates (as the saved outputs are: a polynomial
+    through a stiff cell's Newton values can overshoot them)."""
+    acc = 0.0
+    lo = H[0, i]
+    hi = lo
+    for j in range(m + 1):
+        y = H[j, i]
+        acc += lw[j] * y
+        lo = min(lo, y)
+        hi = max(hi, y)
+    return min(max(acc, lo), hi)
+
+
+@jit
+def _event_value(K, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
+    """At ``tau`` on the polynomial of the last step, a quantity that is negative before
+    the event and not after: ``which`` 0 or 1, the front of channel ``c`` from its start
+    or end (the volume rule of :func:`_front_of`) minus the channel's length; 2, the
+    closure of valve ``c`` past its threshold (closing from the open state, opening
+    from the closed one; a prescribed control pressure at its value at the step's end,
+    ``P``). ``Ps`` is scratch for the channel's cells."""
+    _lagrange(Hi.Tn, m, tau, lw)
+    Y = Hi.Y
+    if which < 2:
+        o = Mo.ch_off[c]
+        e = Mo.ch_off[c + 1]
+        n = e - o
+        L = Mo.z_end[c]
+        for j in range(n):
+            Ps[j] = _interp(Y, lw, m, o + j)
+        z = Mo.cell_z[o:e]
+        W = K.cell_w[o:e]
+        if which == 0:
+            k = _scan(Ps, 0, 1, n, 0, pwet, rel)
+            f = 0.0 if k == 0 else _front_of(Ps, 0, n, z, W, min(k, n - 1), True, pwet, True)
+        else:
+            k = _scan(Ps, n - 1, -1, n, 0, pwet, rel)
+            f = 0.0 if k == 0 else \
+                L - _front_of(Ps, 0, n, z, W, min(k, n - 1), False, pwet, True)
+        return f - L
+    i = Mo.v_cell[c]
+    j = Mo.v_ctrl[c]
+    pc = _interp(Y, lw, m, j) if j < K.n_p else P[j]
+    pv = _pressure_of_volume(K, i, _interp(Hi.Vh, lw, m, i), pc)
+    if not pv == pv:
+        pv = _interp(Y, lw, m, i)
+    cl = valve_closure(pv, pc, Mo.v_U0[c], Mo.v_alpha[c], Mo.v_beta[c], Mo.v_Uc[c],
+                       Mo.v_Ul[c])
+    if Mo.v_state[c] == 0:
+        return cl - Mo.v_close[c]
+    return Mo.v_open[c] - cl
+
+
+@jit
+def _event_time(K, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
+    """The time in the last step ``[t0, t1]`` at which the event of :func:`_event_value`
+    happens: its root on the step's BDF polynomial (as CVODE and IDA locate roots), by
+    the Illinois variant of regula falsi -- the front moves smoothly but its estimate
+    steps a little where the first dry cell changes, and a bracketing method finds
+    either. Its error follows the state's: interpolating ``front^2`` (fronts move like
+    sqrt(t)) or the closure linearly within the step left one of the step's size (the
+    120-array's arrival times converged like rtol^0.5: 7.2e-4 / 1.9e-4 / 6.3e-5 at
+    rtol 1e-4 / 1e-5 / 1e-6, now 7.4e-4 / 4.5e-5 / 8.0e-6; the valve cascade's closing
+    times stalled at 7e-6)."""
+    n = Mo.ch_off[c + 1] - Mo.ch_off[c] if which < 2 else 1
+    Ps = np.empty(n)
+    lw = np.empty(m + 1)
+    a, b = t0, t1
+    fa = _event_value(K, Mo, Hi, m, a, which, c, P, Ps, lw, pwet, rel)
+    if fa >= 0.0:
+        return t0
+    fb = _event_value(K, Mo, Hi, m, b, which, c, P, Ps, lw, pwet, rel)
+    if fb < 0.0:
+        return t1       # the step end's own test said it happened: keep its time
+    side = 0
+    for _ in range(60):
+        if b - a <= 1e-12 * abs(b):
+            break
+        x = b - fb * (b - a) / (fb - fa)
+        if not (a < x < b):
+            x = 0.5 * (a + b)
+        fx = _event_value(K, Mo, Hi, m, x, which, c, P, Ps, lw, pwet, rel)
+        if fx >= 0.0:
+            b, fb = x, fx
+            if side == 1:
+                fa *= 0.5
+            side = 1
+        else:
+            a, fa = x, fx
+            if side == -1:
+                fb *= 0.5
+            side = -1
+    return b
+
+
+@jit
+def _monitor(K, Mo, Hi, P, V, fo, io, t0, t1, ist):
     """Front-arrival events: the front from one end of a channel reaches the other end.
 
     The filling side is the end whose cell has the higher pressure; its front is
     followed (``_scan``) and, when no dry cell is left, the arrival is reported if the
     far-end cell is the lowest (one front crossed the channel; two fronts meeting leave
-    their minimum inside). The time is interpolated inside the step with ``front^2``
-    linear in time (fronts move like sqrt(t)).
+    their minimum inside). The time is the root of ``front - L`` on the polynomial of
+    the step (:func:`_event_time`).
     """
     pwet = fo[FO.P_WET]
     rel = FRONT_REL
+    m_ = min(ist[IST.ORDER], ist[IST.NHIST] - 1)      # degree of the step's polynomial
     for c in range(io[IO.N_CH_MON]):
         o = Mo.ch_off[c]
         e = Mo.ch_off[c + 1]
@@ -1018,7 +1129,9 @@ def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
             f = max(f, L)
             if far_low:
                 tt = t1
-                if f > prev:
+                if n >= 3 and m_ >= 1 and Hi.Tn[1] == t0:
+                    tt = _event_time(K, Mo, Hi, m_, t0, t1, side, c, P, pwet, rel)
+                elif f > prev:
                     tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
                     tt = min(max(tt, t0), t1)
                 m = ist[IST.NEV]        # room for one event per channel and valve
@@ -1032,7 +1145,8 @@ def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
             Mo.f_s[c] = max(f, 0.0)
         else:
             Mo.f_e[c] = max(f, 0.0)
-    # valves: closure of the most squeezed cell, with hysteresis
+    # valves: closure of the most squeezed cell, with hysteresis; the time of a flip
+    # is the root of closure - threshold on the step's polynomial (_event_time)
     for v in range(Mo.v_cell.size):
         # the cell's pressure from its booked volume (as in the saved states): a stiff
         # squeezed cell keeps its Newton pressure, whose defect made the events chatter
@@ -1048,7 +1162,9 @@ def _monitor(K, Mo, P, V, fo, io, t0, t1, ist):
         if flip:
             c0 = Mo.v_prev[v]
             tt = t1
-            if c != c0:
+            if m_ >= 1 and Hi.Tn[1] == t0:
+                tt = _event_time(K, Mo, Hi, m_, t0, t1, 2, v, P, pwet, rel)
+            elif c != c0:
                 tt = t0 + (t1 - t0) * (thr - c0) / (c - c0)
                 tt = min(max(tt, t0), t1)
             m = ist[IST.NEV]
@@ -2234,4 +2350,4 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if io[IO.N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
                 wP[i] = Y[0, i]
-            _monitor(K, Mo, wP, wV, fo, io, Tn[1], t_new, ist)
+            _monitor(K, Mo, Hi, wP, wV, fo, io, Tn[1], t_new, ist)

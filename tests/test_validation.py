@@ -102,7 +102,8 @@ def test_time_order(method, expected):
 @pytest.mark.parametrize("end, tol", [("sealed", 5e-4), ("outlet", 2.5e-3)])
 def test_front_arrival_event_matches_similarity(similarity, end, tol):
     """The front reaches the channel end at t = (L/eta_f)^2 (self-similar until then);
-    the event time is interpolated inside the step. Measured relative error (late),
+    the event time is the root of ``front - L`` on the step's polynomial. Measured
+    relative error (late; the same at rtol 1e-5 and 1e-7: it is the mesh's),
     first order in the cell size: sealed end 9.3e-4 / 4.4e-4 / 2.1e-4 / 9.0e-5 and
     outlet 6.2e-3 / 3.1e-3 / 1.6e-3 / 7.6e-4 for 32 / 64 / 128 / 256 cells (the outlet
     pulls the last cells' profile off ``p ~ d^(1/3)``); extrapolating p^3 through the
@@ -123,6 +124,31 @@ def test_front_arrival_event_matches_similarity(similarity, end, tol):
     assert ev[0].time == pytest.approx(t_arr, rel=tol)
     # and no spurious arrival reported at the inlet
     assert len(res.events.where("front_reached", "in")) == 0
+
+
+@pytest.mark.parametrize("cells", [16, 32])
+def test_front_arrival_time_converges_with_the_tolerance(cells):
+    """On one mesh the arrival time converges to its tight-tolerance value as the
+    state does: the root of ``front - L`` on the step's BDF polynomial. Measured against
+    rtol 1e-11, outlet end, relative, at rtol 1e-6 / 1e-7 / 1e-8: 1.1e-5 / 4.8e-7 /
+    2.7e-8 (16 cells), 6.7e-7 / 5.0e-7 / 8.4e-9 (32). Interpolating ``front^2``
+    linearly in time within the step stalled at the step's size: 2.8e-6 / 7.4e-6 /
+    8.8e-6 and 1.9e-5 / 5.8e-6 / 3.3e-6 (on the 120-array: 6.3e-5 at rtol 1e-6, now
+    8.0e-6). The bound at 1e-8 is 100x the tolerance."""
+    L = 20e-3
+    net = pn.Network(viscosity=MU, contact_gap=1e-13)
+    net.add_inlet("in", pressure=P0)
+    net.add_outlet("end")
+    net.add_channel("c", "in", "end", length=L, radius=R, compliance=A)
+    t_arr = (L / Similarity(P0, R, A, MU).eta_f) ** 2
+
+    def arrival(rtol):
+        res = pn.simulate(net, 1.2 * t_arr, cells=cells, rtol=rtol, save_at=[])
+        (ev,) = res.events.where("front_reached", "end")
+        return ev.time
+
+    ref = arrival(1e-11)
+    assert abs(arrival(1e-8) / ref - 1) < 1e-6
 
 
 def _barenblatt_run(n, t0=0.05, t1=0.5, mass=9e1):

@@ -244,6 +244,27 @@ def test_cascade_closing_times_scale_like_distance_squared():
     assert res.mass_balance_error() < 1e-9
 
 
+def test_cascade_closing_times_converge_with_the_tolerance():
+    """On one mesh (16 cells) the valves' closing times converge to their tight
+    tolerance values as the state does: each is the root of ``closure - threshold`` on
+    the step's BDF polynomial. Measured, largest relative difference from rtol 1e-10,
+    at rtol 1e-6 / 1e-7 / 1e-8: 2.9e-5 / 4.8e-7 / 8.3e-8; interpolating the closure
+    linearly within the step stalled at 5.9e-5 / 6.6e-6 / 8.3e-6. The bound at 1e-8 is
+    100x the tolerance."""
+    from peelnet.scene import load_scene
+
+    sc = load_scene(NETWORKS / "valve_cascade.toml")
+    kw = dict(sc.simulate_kwargs(), cells=16, save_at=[])
+
+    def closing(rtol):
+        res = pn.simulate(sc.network, **dict(kw, rtol=rtol))
+        return np.array([res.events.first("valve_closed", f"v{i}") for i in range(1, 7)])
+
+    ref = closing(1e-10)
+    assert np.all(np.isfinite(ref))
+    assert np.max(np.abs(closing(1e-8) / ref - 1)) < 1e-6
+
+
 def test_fit_valve_round_trip():
     """Synthetic flow-vs-valve-pressure data from known parameters are fitted back."""
     geo = dict(line_pressure=30e3, length=20e-3, radius=0.25e-3, compliance=2.11e-12)

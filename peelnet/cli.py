@@ -90,10 +90,17 @@ def final_table(res, limit=20) -> list:
 
 
 def _n_saves(run):
+    """Saved times of a scene's run; None for ``save = "steps"`` (not known before)."""
     from .scene import save_times
 
     spec = run.get("save")
+    if spec == "steps":
+        return None
     return 101 if spec is None else len(save_times(spec, run["t_end"]))
+
+
+def _saves_text(n):
+    return "every step saved" if n is None else f"{n} saved times"
 
 
 #: ``peelnet info`` builds the discretisation (for its band and nonzeros) only below this
@@ -131,9 +138,10 @@ def cmd_info(args) -> int:
         print(f"beams: {', '.join(net.beams)}")
     cells = args.cells or sc.run.get("cells", 64)
     n_saves = _n_saves(sc.run) if sc.run.get("t_end") else 1
-    est = memory_estimate(net, cells, n_saved=n_saves)
+    est = memory_estimate(net, cells, n_saved=101 if n_saves is None else n_saves)
     print(f"memory: about {_fmt_bytes(est['system'])} for the system, "
-          f"{_fmt_bytes(est['results'])} for {n_saves} saved times "
+          f"{_fmt_bytes(est['results'])} for "
+          f"{'101 saved times (every step is saved: more)' if n_saves is None else _saves_text(n_saves)} "
           f"(limit of a run: {_fmt_bytes(default_memory_limit())}, memory_limit= to change)")
     if est["system"] > INFO_DISCRETISE_LIMIT:
         # a mesh this large is only counted, never built (info must stay instant)
@@ -154,7 +162,7 @@ def cmd_info(args) -> int:
     if r.get("t_end"):
         print(f"will compute: transient from t = 0 ({r.get('initial', 'dry')}) to "
               f"{r['t_end']:g} s, {r.get('method', 'bdf')}, rtol {r.get('rtol', 1e-4):g}, "
-              f"{_n_saves(r)} saved times")
+              f"{_saves_text(_n_saves(r))}")
     else:
         print("will compute: steady state only (no run.t_end)")
     o = sc.output

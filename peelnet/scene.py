@@ -143,7 +143,7 @@ class Scene:
         save = kw.pop("save", None)
         if save is not None and kw.get("t_end") is not None:
             kw["save_at"] = save_times(save, kw["t_end"])
-            if "count" in save and not save.get("geometric"):
+            if isinstance(save, dict) and "count" in save and not save.get("geometric"):
                 # a grid asked for by its count is refined around events like the
                 # default one (run.event_saves = false keeps it as it is)
                 kw.setdefault("event_saves", True)
@@ -502,6 +502,8 @@ def _value(kind, value, key, where, ctx, table_kind):
             return out
         raise ctx.err(where, f"must be a positive integer or a table, got {value!r}")
     if kind == "save":
+        if isinstance(value, str) and value.strip().lower() == "steps":
+            return "steps"
         if isinstance(value, dict):
             for k in value:
                 if k not in ("count", "times", "geometric"):
@@ -509,7 +511,8 @@ def _value(kind, value, key, where, ctx, table_kind):
             return value
         if isinstance(value, list):
             return {"times": value}
-        raise ctx.err(where, f"must be a table (count = N or times = [...]) or a list of times")
+        raise ctx.err(where, 'must be a table (count = N or times = [...]), a list of times '
+                             'or "steps"')
     if kind == "fields":
         if isinstance(value, bool) or (isinstance(value, list)
                                        and all(isinstance(v, str) for v in value)):
@@ -752,7 +755,10 @@ def _build(data: dict, path, text: str) -> Scene:
 
 
 def _save_spec(save, ctx):
-    """Checked save specification: explicit times (s), or a count over the run."""
+    """Checked save specification: explicit times (s), a count over the run, or
+    ``"steps"`` (every step's state)."""
+    if save == "steps":
+        return save
     if "times" in save:
         return {"times": [_quantity(t, "time", f"run.save.times[{i}]", ctx, nonnegative=True)
                           for i, t in enumerate(save["times"])]}
@@ -769,8 +775,8 @@ def save_times(spec, t_end):
     """Save times of a run to ``t_end`` from a save specification."""
     import numpy as np
 
-    if spec is None:
-        return None
+    if spec is None or spec == "steps":
+        return spec
     if "times" in spec:
         return [t for t in spec["times"] if t <= t_end]
     n = spec["count"]

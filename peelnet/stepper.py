@@ -85,14 +85,14 @@ FO = _layout("FO", "RTOL ATOL DT_MAX DT_MIN SAFETY FAC_MAX FAC_MIN KAPPA FLUSH H
                    "P_WET FIXED DGMAX REINIT_TOL")
 #: integer options
 IO = _layout("IO", "METHOD MAXIT REUSE MAX_STEPS N_CH_MON ACTIVE BUFFER MSBP ATOL_AUTO DEBUG "
-                   "STORE_BOOK")
+                   "STORE_BOOK SAVE_STEPS")
 #: float loop state
 ST = _layout("ST", "T H H_KEEP ATOL_EFF PMAX FUN_T T_REQ LAST_ERR JAC_HB LAST_DX CRATE "
                    "UNBOOKED P_SCALE")
 #: integer loop state
 IST = _layout("IST", "NHIST JAC_VALID NEV ORDER CALL_STEPS FAIL_WHERE ACTIVE_CELLS KORD NSAME "
                      "NREJ_ROW ACT_VER JAC_VER JAC_STEP FUN_SIDE SIDE_REQ NEED_REINIT "
-                     "OUT_NEXT OUT_N STORE_NOW FLUX_LEFT")
+                     "OUT_NEXT OUT_N STORE_NOW FLUX_LEFT STEP_PENDING")
 #: statistics
 CNT = _layout("CNT", "STEPS REJECTED NEWTON NJAC NFAC NRES NFAIL NBREACH ORD1 ORD2 ORD3 ORD4 "
                      "ORD5 NREINIT REINIT_FAIL FULL_SET NINTERP NSTORE")
@@ -146,9 +146,12 @@ Work = namedtuple("Work", ["P", "q", "F", "dF", "V", "dV", "bflux", "cu", "cG", 
 Sched = namedtuple("Sched", ["offs", "times", "left", "right", "is_fun", "n_dir", "bps",
                              "bp_jump", "bk_ok"])
 Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
-#: interpolated outputs: all requested times, and a buffer of rows (time, pressures,
-#: booked volumes, boundary volumes) drained by the driver
-Out = namedtuple("Out", ["times", "T", "Y", "V", "B", "Q"])
+#: outputs: all requested times, and a buffer of rows (time, pressures, booked volumes,
+#: boundary volumes, boundary flows, and the row's kind: OUT_INTERP for a requested time,
+#: interpolated; OUT_STEP for an accepted step's own state, with ``IO.SAVE_STEPS``)
+#: drained by the driver
+Out = namedtuple("Out", ["times", "T", "Y", "V", "B", "Q", "kind"])
+OUT_INTERP, OUT_STEP = 0, 1
 Mon = namedtuple("Mon", ["ch_off", "z_end", "cell_z", "k_s", "k_e",
                          "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
                          # valves: centre cell, control slot, squeeze, law constants, floor,
@@ -175,13 +178,17 @@ def make_work(system, n_fun_vals: int) -> Work:
                 dVJ=z(K.n_cells), dVcJ=z(K.n_cells), inc=z(n_p), bq=z(system.n_bnd))
 
 
-def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000) -> Out:
-    """Output buffer for the interpolated states at ``times`` (sorted)."""
+def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000, steps=False) -> Out:
+    """Output buffer for the interpolated states at ``times`` (sorted), and with ``steps``
+    for the state of every step (a buffer of up to 4096 rows either way, drained when
+    full)."""
     row = 2 * n_p + n_bnd + 1
-    n_buf = int(max(1, min(4096, budget_floats // max(row, 1), len(times) or 1)))
+    want = 4096 if steps else (len(times) or 1)
+    n_buf = int(max(1, min(4096, budget_floats // max(row, 1), want)))
     return Out(times=np.ascontiguousarray(times, dtype=float), T=np.zeros(n_buf),
                Y=np.zeros((n_buf, n_p)), V=np.zeros((n_buf, n_p)),
-               B=np.zeros((n_buf, n_bnd)), Q=np.zeros((n_buf, n_bnd)))
+               B=np.zeros((n_buf, n_bnd)), Q=np.zeros((n_buf, n_bnd)),
+               kind=np.zeros(n_buf, np.int64))
 
 
 # ---------------------------------------------------------------------------------------
@@ -1864,115 +1871,120 @@ def _boundary_flows(Tn, Bh, m, tau, q):
 
 
 @jit
-def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw):
+def _emit_outputs(K, S, Pext, Hi, O, st, ist, cnt, lw, lo, hi):
     """Interpolate the requested output times up to the current time from the BDF
-    polynomial of the last step (pressures, booked volumes and boundary volumes with the
-    same weights). Returns True when the buffer filled up first. The pressures of cells
-    on a floor (a valve's leak floor, or the contact floor) are then taken from the
-    interpolated volumes through the area law (a cell squeezed onto a floor swings its
-    pressure by orders of magnitude for a sliver of volume, so a polynomial through its
-    pressures can land anywhere); prescribed control pressures are taken at the output
-    time (``Pext``, their values at the step's end, for callables)."""
+    polynomial of the last step (:func:`_emit_row`). Returns True when the buffer filled
+    up first."""
     t = st[ST.T]
-    Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
-    if ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
-        lo = np.empty(Y.shape[1])
-        hi = np.empty(Y.shape[1])
-    else:
-        return False
     while ist[IST.OUT_NEXT] < O.times.size and O.times[ist[IST.OUT_NEXT]] <= t:
-        r = ist[IST.OUT_N]
-        if r >= O.T.size:
+        if ist[IST.OUT_N] >= O.T.size:
             return True
-        tau = O.times[ist[IST.OUT_NEXT]]
-        m = min(ist[IST.ORDER], ist[IST.NHIST] - 1)
-        if m < 0:
-            m = 0
-        exact = -1
-        for j in range(m + 1):
-            if Tn[j] == tau:
-                exact = j
-        for j in range(m + 1):
-            if exact >= 0:
-                lw[j] = 1.0 if j == exact else 0.0
-                continue
-            w = 1.0
-            for i in range(m + 1):
-                if i != j:
-                    w *= (tau - Tn[i]) / (Tn[j] - Tn[i])
-            lw[j] = w
-        if exact < 0:
-            cnt[CNT.NINTERP] += 1
-        O.T[r] = tau
-        # j outer, unknowns inner: contiguous rows (the transposed order cost ~14 ns
-        # per unknown and output at 256 cells)
-        yr = O.Y[r]
-        n_y = Y.shape[1]
-        for i in range(n_y):
-            yr[i] = lw[0] * Y[0, i]
-        for j in range(1, m + 1):
-            w = lw[j]
-            for i in range(n_y):
-                yr[i] += w * Y[j, i]
-        # within the range of the values it interpolates: a polynomial of degree up to
-        # 5 through the Newton pressures of a stiff cell (rtol-sized scatter) overshot
-        # it by 50x (a 1 um channel's cells 0.85% above its inlet)
-        for i in range(n_y):
-            lo[i] = Y[0, i]
-            hi[i] = Y[0, i]
-        for j in range(1, m + 1):
-            for i in range(n_y):
-                lo[i] = min(lo[i], Y[j, i])
-                hi[i] = max(hi[i], Y[j, i])
-        for i in range(n_y):
-            yr[i] = min(max(yr[i], lo[i]), hi[i])
-        vr = O.V[r]
-        n_v = Vh.shape[1]
-        for i in range(n_v):
-            vr[i] = lw[0] * Vh[0, i]
-        for j in range(1, m + 1):
-            w = lw[j]
-            for i in range(n_v):
-                vr[i] += w * Vh[j, i]
-        for b in range(Bh.shape[1]):
-            acc = 0.0
-            for j in range(m + 1):
-                acc += lw[j] * Bh[j, b]
-            O.B[r, b] = acc
-        _boundary_flows(Tn, Bh, m, tau, O.Q[r])
-        n_p = Y.shape[1]
-        if exact < 0:
-            for i in range(K.n_cells):
-                if O.V[r, i] == K.cell_Vdry[i]:
-                    continue
-                l = K.cell_law[i]
-                if O.V[r, i] >= K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
-                    # on the open law (an unsqueezed valve cell too) the pressure
-                    # polynomial is as good, and a stiff cell's booked volume carries its
-                    # Newton defect (which the inverse would turn into a pressure outside
-                    # the prescribed range)
-                    continue
-                c = K.cell_ctrl[i]
-                pc = 0.0
-                if c >= 0:
-                    if c < n_p:
-                        pc = O.Y[r, c]
-                    elif S.is_fun[c - n_p]:
-                        pc = Pext[c]    # a callable: its value at the step's end
-                    else:
-                        # the control at the output time (its value at the step's end
-                        # under a ramp put a sawtooth into the saved valve pressures)
-                        pc = schedule_value(S.offs, S.times, S.left, S.right, c - n_p,
-                                            tau, True)
-                p = _pressure_of_volume(K, i, O.V[r, i], pc)
-                if p == p:
-                    # within the range of the step values, like every saved unknown (a
-                    # stiff squeezed cell keeps its Newton pressure at the steps, and
-                    # the inverse of its booked sliver of volume would amplify the defect)
-                    O.Y[r, i] = min(max(p, lo[i]), hi[i])
-        ist[IST.OUT_N] = r + 1
+        _emit_row(K, S, Pext, Hi, O, ist, cnt, lw, lo, hi, O.times[ist[IST.OUT_NEXT]],
+                  OUT_INTERP)
         ist[IST.OUT_NEXT] += 1
     return False
+
+
+@jit
+def _emit_row(K, S, Pext, Hi, O, ist, cnt, lw, lo, hi, tau, kind):
+    """Write the state at ``tau`` (within the last step) into the next row of the output
+    buffer: pressures, booked volumes and boundary volumes interpolated from the BDF
+    polynomial with the same weights, each within the range of the values it
+    interpolates (a polynomial of degree up to 5 through the Newton pressures of a stiff
+    cell -- rtol-sized scatter -- overshot it by 50x: a 1 um channel's cells 0.85% above
+    its inlet); a step's own time takes its state as it is. The pressures of cells on a
+    floor (a valve's leak floor, or the contact floor) are then taken from the
+    interpolated volumes through the area law (a cell squeezed onto a floor swings its
+    pressure by orders of magnitude for a sliver of volume, so a polynomial through its
+    pressures can land anywhere); prescribed control pressures are taken at ``tau``
+    (``Pext``, their values at the step's end, for callables). ``lo``, ``hi``: scratch
+    of the unknowns' size."""
+    Y, Tn, Vh, Bh = Hi.Y, Hi.Tn, Hi.Vh, Hi.Bh
+    r = ist[IST.OUT_N]
+    m = min(ist[IST.ORDER], ist[IST.NHIST] - 1)
+    if m < 0:
+        m = 0
+    exact = -1
+    for j in range(m + 1):
+        if Tn[j] == tau:
+            exact = j
+    O.T[r] = tau
+    O.kind[r] = kind
+    yr = O.Y[r]
+    vr = O.V[r]
+    n_y = Y.shape[1]
+    n_v = Vh.shape[1]
+    if exact >= 0:
+        for j in range(m + 1):
+            lw[j] = 1.0 if j == exact else 0.0
+        for i in range(n_y):
+            yr[i] = Y[exact, i]
+        for i in range(n_v):
+            vr[i] = Vh[exact, i]
+        for b in range(Bh.shape[1]):
+            O.B[r, b] = Bh[exact, b]
+        _boundary_flows(Tn, Bh, m, tau, O.Q[r])
+        ist[IST.OUT_N] = r + 1
+        return
+    cnt[CNT.NINTERP] += 1
+    _lagrange(Tn, m, tau, lw)
+    # j outer, unknowns inner: contiguous rows (the transposed order cost ~14 ns per
+    # unknown and output at 256 cells)
+    for i in range(n_y):
+        yr[i] = lw[0] * Y[0, i]
+    for j in range(1, m + 1):
+        w = lw[j]
+        for i in range(n_y):
+            yr[i] += w * Y[j, i]
+    for i in range(n_y):
+        lo[i] = Y[0, i]
+        hi[i] = Y[0, i]
+    for j in range(1, m + 1):
+        for i in range(n_y):
+            lo[i] = min(lo[i], Y[j, i])
+            hi[i] = max(hi[i], Y[j, i])
+    for i in range(n_y):
+        yr[i] = min(max(yr[i], lo[i]), hi[i])
+    for i in range(n_v):
+        vr[i] = lw[0] * Vh[0, i]
+    for j in range(1, m + 1):
+        w = lw[j]
+        for i in range(n_v):
+            vr[i] += w * Vh[j, i]
+    for b in range(Bh.shape[1]):
+        acc = 0.0
+        for j in range(m + 1):
+            acc += lw[j] * Bh[j, b]
+        O.B[r, b] = acc
+    _boundary_flows(Tn, Bh, m, tau, O.Q[r])
+    n_p = Y.shape[1]
+    for i in range(K.n_cells):
+        if O.V[r, i] == K.cell_Vdry[i]:
+            continue
+        l = K.cell_law[i]
+        if O.V[r, i] >= K.law_Uc[l] * K.cell_w[i] * K.law_pir2[l]:
+            # on the open law (an unsqueezed valve cell too) the pressure polynomial is
+            # as good, and a stiff cell's booked volume carries its Newton defect (which
+            # the inverse would turn into a pressure outside the prescribed range)
+            continue
+        c = K.cell_ctrl[i]
+        pc = 0.0
+        if c >= 0:
+            if c < n_p:
+                pc = O.Y[r, c]
+            elif S.is_fun[c - n_p]:
+                pc = Pext[c]    # a callable: its value at the step's end
+            else:
+                # the control at the output time (its value at the step's end under a
+                # ramp put a sawtooth into the saved valve pressures)
+                pc = schedule_value(S.offs, S.times, S.left, S.right, c - n_p, tau, True)
+        p = _pressure_of_volume(K, i, O.V[r, i], pc)
+        if p == p:
+            # within the range of the step values, like every saved unknown (a stiff
+            # squeezed cell keeps its Newton pressure at the steps, and the inverse of
+            # its booked sliver of volume would amplify the defect)
+            O.Y[r, i] = min(max(p, lo[i]), hi[i])
+    ist[IST.OUT_N] = r + 1
 
 
 @jit(inline="always")
@@ -2042,6 +2054,8 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     xs = np.zeros(N_HIST + 1)
     cv = np.zeros(N_HIST + 1)
     lw = np.zeros(N_HIST + 1)
+    lo_s = np.empty(n_p)
+    hi_s = np.empty(n_p)
     wm = np.zeros(N_HIST + 1)
     wp = np.zeros(N_HIST + 1)
     bps = S.bps
@@ -2054,8 +2068,13 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
     while True:
         # -- outputs passed by the last step, then the re-initialisation after a jump ----
         if ist[IST.OUT_NEXT] < out_times.size and out_times[ist[IST.OUT_NEXT]] <= st[ST.T] \
-                and _emit_outputs(K, S, wP, Hi, O, st, ist, cnt, lw):
+                and _emit_outputs(K, S, wP, Hi, O, st, ist, cnt, lw, lo_s, hi_s):
             return OUT_FULL
+        if ist[IST.STEP_PENDING] == 1:     # save_at="steps": the last step's own state
+            if ist[IST.OUT_N] >= O.T.size:
+                return OUT_FULL
+            _emit_row(K, S, wP, Hi, O, ist, cnt, lw, lo_s, hi_s, Tn[0], OUT_STEP)
+            ist[IST.STEP_PENDING] = 0
         if ist[IST.NEED_REINIT] == 1:      # a jump: consistent state, then restart
             if any_fun and _needs_bc(S, st, ist, st[ST.T], RIGHT):
                 return NEED_BC
@@ -2088,6 +2107,14 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if jb < 0 and ist[IST.NHIST] >= 2 and target - t <= 1e-6 * (t - Tn[1]):
             st[ST.T] = target
             Tn[0] = target
+            if io[IO.SAVE_STEPS] == 1:
+                # the last step's saved row moves with it (or, drained already, is saved
+                # again at the new time)
+                r = ist[IST.OUT_N] - 1
+                if r >= 0 and O.kind[r] == OUT_STEP and O.T[r] == t:
+                    O.T[r] = target
+                else:
+                    ist[IST.STEP_PENDING] = 1
             continue
         h = min(st[ST.H], fo[FO.DT_MAX])
         if h < fo[FO.DT_MIN] or h <= 16.0 * 2.2e-16 * abs(t) or not h > 0.0:
@@ -2351,3 +2378,4 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             for i in range(n_p):
                 wP[i] = Y[0, i]
             _monitor(K, Mo, Hi, wP, wV, fo, io, Tn[1], t_new, ist)
+        ist[IST.STEP_PENDING] = io[IO.SAVE_STEPS]

@@ -301,21 +301,25 @@ class _StepperTemplate:
             np.copyto(a, b)
         return zl
 
-    def out_table(self, out_times):
-        """``(table, record or None)``: an output table for these output times, the one
-        handed back by the last run (with its record) when it had the same times, else
-        a new one."""
+    def out_table(self, out_times, steps=False):
+        """``(table, record or None)``: an output table for these output times (and with
+        ``steps`` room for every step's state), the one handed back by the last run
+        (with its record) when it had the same times and use, else a new one."""
         kept, self._out = self._out, None
-        if kept is not None and kept[0].times.shape == out_times.shape and \
+        if kept is not None and kept[2] == steps and \
+                kept[0].times.shape == out_times.shape and \
                 kept[0].times.tobytes() == out_times.tobytes():
-            return kept
+            return kept[:2]
         sysm = self.system
+        if steps:
+            return S.make_out(out_times, sysm.n_p, sysm.n_cells, sysm.n_bnd,
+                              steps=True), None
         return S.make_out(out_times, sysm.n_p, sysm.n_cells, sysm.n_bnd), None
 
-    def give_back_out(self, out, rec):
+    def give_back_out(self, out, rec, steps=False):
         """Keep a finished run's output table (its rows are copied out by then)."""
         if out.Y.nbytes <= self._KEEP_BYTES:
-            self._out = (out, rec)
+            self._out = (out, rec, steps)
 
     def give_back(self, key, tabs, kept):
         """Keep a finished run's tables (and ``kept = (records, zero lists)``) for the
@@ -374,10 +378,12 @@ class Stepper:
     out_times : array, optional
         Times (> t0, sorted) at which interpolated states are delivered to the
         ``on_outputs`` callback of :meth:`advance_to`.
+    save_steps : bool
+        Also deliver the state of every accepted step (rows of kind ``OUT_STEP``).
     """
 
     def __init__(self, system: System, options: Options, p_scale: float, t_end: float,
-                 out_times=()):
+                 out_times=(), save_steps: bool = False):
         self.system = system
         # (simulate's options are checked already: the kept ones are private and fixed)
         self.options = options if _options_kept(options) else options.check()
@@ -400,7 +406,9 @@ class Stepper:
         self._bk_ok = tpl.bk_ok
         self._rebuild_sched()
         n_p, nc, nb = sysm.n_p, sysm.n_cells, sysm.n_bnd
-        self.out, self._out_rec = tpl.out_table(np.asarray(out_times, float))
+        self.save_steps = bool(save_steps)
+        self.out, self._out_rec = tpl.out_table(np.asarray(out_times, float),
+                                                self.save_steps)
         o = self.options
         key = (t_end, o)        # (frozen, compared by value: equal options, equal tables)
         fio = tpl.fio.get(key)
@@ -410,6 +418,7 @@ class Stepper:
             fio = tpl.fio[key] = self._step_options(t_end)
         fo, io, first = fio
         self.fo, self.io = fo.copy(), io.copy()
+        self.io[IO.SAVE_STEPS] = 1 if self.save_steps else 0
         self.st = np.zeros(len(ST))
         self.ist = np.zeros(len(IST), np.int64)
         self.cnt = np.zeros(len(CNT), np.int64)
@@ -696,7 +705,7 @@ class Stepper:
             self._tpl.give_back(self._pool_key, (self.lin, self.work, self.hist, self.mon,
                                                  self.act),
                                 (self._kept_recs, self._zero_lists))
-            self._tpl.give_back_out(self.out, self._out_rec)
+            self._tpl.give_back_out(self.out, self._out_rec, self.save_steps)
         self._kept_recs = None
         self.lin = self.work = self.hist = self.mon = self.act = None
 
@@ -753,7 +762,11 @@ class Stepper:
         n = int(self.ist[IST.OUT_N])
         O = self.out
         if on_outputs is not None and n:
-            on_outputs(O.T[:n].copy(), O.Y[:n], O.V[:n], O.B[:n], O.Q[:n])
+            if self.save_steps:
+                on_outputs(O.T[:n].copy(), O.Y[:n], O.V[:n], O.B[:n], O.Q[:n],
+                           O.kind[:n] == S.OUT_STEP)
+            else:
+                on_outputs(O.T[:n].copy(), O.Y[:n], O.V[:n], O.B[:n], O.Q[:n])
         self.ist[IST.OUT_N] = 0
 
     def _drain_events(self):
@@ -1026,12 +1039,16 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
         Zero pressure everywhere (default), the steady state of the ``t = 0`` boundary
         values, or explicit pressure unknowns. In every case the node pressures are
         made consistent with the cell volumes first.
-    save_at : array, optional
+    save_at : array or "steps", optional
         Times to save; default 101 equally spaced times, plus extra saves around events
         (see ``event_saves``). 0 and ``t_end`` always saved.
         Saved states are interpolated from the integrator's polynomial (order 1-5),
         volumes with the same weights, so the mass balance holds exactly at every saved
         time; the pressures agree with the solver's to its local error.
+        ``"steps"``: the state of every accepted step as the solver has it (no
+        interpolation), and the start; the last step lands on ``t_end``. The memory
+        check assumes 101 saves (the steps are not known in advance); ``out=`` writes
+        them to the file as the run goes.
     fields : bool or list of str
         Store cell fields of all channels (default), none, or the listed ones.
     out : path, optional
@@ -1090,19 +1107,31 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     opts = _options(options, run, option_overrides)
 
     t_setup0 = _time.perf_counter()
-    save = _save_grid(run.get("save_at"), t_end, to_si)
+    save_at = run.get("save_at")
+    steps = isinstance(save_at, str) and save_at.strip().lower() == "steps"
+    if isinstance(save_at, str) and not steps:
+        raise ValueError(f"save_at: {save_at!r} is neither 'steps' nor a list of times")
+    save = np.array([0.0, t_end]) if steps else _save_grid(save_at, t_end, to_si)
     n_stored = None if fields is True else (0 if not fields else len(list(fields)))
     if event_saves is None:
-        event_saves = run.get("event_saves", run.get("save_at") is None)
+        event_saves = run.get("event_saves", save_at is None) and not steps
+    if steps and event_saves:
+        raise ValueError("event_saves: save_at='steps' saves the state of every step "
+                         "already; leave event_saves unset or False")
     fine = _fine_times(net, cells, save, bool(event_saves), n_stored, memory_limit)
-    check_memory(net, cells, n_saved=save.size, stored_channels=n_stored, limit=memory_limit)
+    # (a run saving its steps is checked for the default 101 saves: its steps are not
+    # known before it runs)
+    check_memory(net, cells, n_saved=101 if steps else save.size, stored_channels=n_stored,
+                 limit=memory_limit)
     system = discretise(net, cells)
     y0 = initial_state(system, initial, cells=cells)
     stored = _stored_channels(system, fields)
     targets, beams = _targets(system, np.union1d(save, fine) if fine.size else save, t_end,
                               beam_samples)
     p_scale = run_pressure_scale(system, t_end, y0, pressure_scale)
-    stp = Stepper(system, opts, p_scale if p_scale > 0 else 1.0, t_end, out_times=targets[1:])
+    out_times = targets[(targets > 0.0) & (targets < t_end)] if steps else targets[1:]
+    stp = Stepper(system, opts, p_scale if p_scale > 0 else 1.0, t_end, out_times=out_times,
+                  save_steps=steps)
     t_wall0 = _time.perf_counter()
     stp.setup_time = t_wall0 - t_setup0
     stp.init(y0, 0.0)
@@ -1385,9 +1414,15 @@ class _Recording:
         self.record_rows(np.array([t]), np.asarray(y)[None], np.asarray(V)[None],
                          np.asarray(B)[None], series, from_left=from_left)
 
-    def on_outputs(self, T, Y, V, B, Q):
+    def on_outputs(self, T, Y, V, B, Q, steps=None):
+        # (steps: with save_at="steps", which rows are the steps' own states -- the
+        # others are the beams' sample times)
         saver, beams = self.saver, self.beams
-        wanted = saver.wants(T) if saver is not None else self._is_member(self.save_arr, T)
+        if steps is not None:
+            wanted = steps
+        else:
+            wanted = saver.wants(T) if saver is not None else \
+                self._is_member(self.save_arr, T)
         series = {"boundary/flow": Q}
         if beams is not None:
             # the beams are advanced through every output (saves and beam samples); the

@@ -156,3 +156,106 @@ def test_kept_times_are_the_rule_decided_on_the_whole_run(case, buffer_rows, mon
     rows = np.isin(every.t, want)
     np.testing.assert_array_equal(ev.p_cells, every.p_cells[rows])
     np.testing.assert_array_equal(ev.node_p, every.node_p[rows])
+
+
+# ---------------------------------------------------------------------------------------
+# save_at="steps": the state of every accepted step
+# ---------------------------------------------------------------------------------------
+def _fill():
+    net = pn.Network(viscosity=1e-3, contact_gap=1e-13)
+    net.add_inlet("in", pressure=pn.Piecewise([0.0, 0.05], [3e4, 4.5e4]))   # a breakpoint
+    net.add_junction("end")
+    net.add_channel("c", "in", "end", length=20e-3, radius=0.25e-3, compliance=2.11e-12)
+    return net
+
+
+@pytest.mark.parametrize("buffer_rows", [None, 3])
+def test_save_at_steps_keeps_every_step_as_the_solver_has_it(buffer_rows, monkeypatch):
+    """One saved row per accepted step (and the start), in time order, ending at t_end;
+    the very numbers a run asking for those times gets (the same steps: outputs are
+    interpolated, never landed on, and at a step's own time the interpolant is its
+    state) -- also when a 3-row buffer is drained every few steps."""
+    if buffer_rows is not None:
+        import peelnet.stepper as S
+
+        plain = S.make_out
+        monkeypatch.setattr(S, "make_out", lambda times, n_p, n_cells, n_bnd, steps=False:
+                            plain(times, n_p, n_cells, n_bnd, steps=steps,
+                                  budget_floats=buffer_rows * (2 * n_p + n_bnd + 1)))
+    net = _fill()
+    res = pn.simulate(net, 0.2, cells=16, save_at="steps")
+    assert res.t.size == res.stats["steps"] + 1
+    assert res.t[0] == 0.0 and res.t[-1] == 0.2 and np.all(np.diff(res.t) > 0)
+    assert 0.05 in res.t                                # the breakpoint is a step
+    assert len(res.events.where("front_reached", "end")) == 1
+    assert res.mass_balance_error() < 1e-12
+    asked = pn.simulate(net, 0.2, cells=16, save_at=res.t)
+    assert asked.stats["steps"] == res.stats["steps"]
+    np.testing.assert_array_equal(asked.t, res.t)
+    np.testing.assert_array_equal(asked.p_cells, res.p_cells)
+    np.testing.assert_array_equal(asked.node_p, res.node_p)
+    np.testing.assert_array_equal(asked.flow("c", "start")[1:], res.flow("c", "start")[1:])
+
+
+def test_save_at_steps_with_beams_keeps_the_beam_at_every_step():
+    """With a beam, the beam is advanced through its sample times as in any run, and its
+    deflection is saved at every step."""
+    from test_beam import _actuator
+
+    net, _ = _actuator(2e4)
+    kw = dict(cells=8, beam_samples=20)
+    res = pn.simulate(net, 0.05, save_at="steps", **kw)
+    assert res.t.size == res.stats["steps"] + 1 and np.all(np.diff(res.t) > 0)
+    tip = res.tip("beam")
+    assert tip.shape[0] == res.t.size and np.all(np.isfinite(tip)) and np.any(tip != tip[0])
+    asked = pn.simulate(net, 0.05, save_at=res.t, **kw)
+    np.testing.assert_array_equal(asked.p_cells, res.p_cells)
+
+
+def test_save_at_steps_stopped_early_and_bad_spellings():
+    net = _fill()
+    res = pn.simulate(net, 0.2, cells=16, save_at="steps", max_steps=40)
+    assert res.status == "stopped" and res.t.size == res.stats["steps"] + 1
+    with pytest.raises(ValueError, match="event_saves"):
+        pn.simulate(net, 0.2, cells=16, save_at="steps", event_saves=True)
+    with pytest.raises(ValueError, match="'step'.*'steps'"):
+        pn.simulate(net, 0.2, cells=16, save_at="step")
+
+
+def test_scene_save_steps(tmp_path, capsys):
+    from peelnet.cli import main
+    from peelnet.scene import SceneError, load_scene
+
+    text = '''
+[network]
+viscosity = "1 mPa s"
+contact_gap = "0.1 pm"
+[[inlet]]
+name = "in"
+pressure = "30 kPa"
+[[junction]]
+name = "end"
+[[channel]]
+name = "c"
+from = "in"
+to = "end"
+length = "20 mm"
+radius = "0.25 mm"
+compliance = "2.11 mm^2/MPa"
+[run]
+t_end = "0.1 s"
+cells = 16
+save = "steps"
+'''
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    sc = load_scene(path)
+    res = pn.simulate(sc)
+    assert res.t.size == res.stats["steps"] + 1
+    assert main(["info", str(path)]) == 0
+    assert "every step saved" in capsys.readouterr().out
+    sc.save(tmp_path / "again.toml")
+    assert load_scene(tmp_path / "again.toml").run["save"] == "steps"
+    path.write_text(text.replace('save = "steps"', 'save = "often"'))
+    with pytest.raises(SceneError, match="run.save"):
+        load_scene(path)

@@ -518,12 +518,23 @@ def plot_network(res, path, k=-1):
     return _save(fig, path)
 
 
+def _frame_rows(t, frames):
+    """Saved rows shown by an animation: the one nearest each of ``frames`` equally
+    spaced times (saved times need not be: event saves, a geometric grid, or every
+    step, which bunch near the start)."""
+    t = np.asarray(t, float)
+    want = np.linspace(t[0], t[-1], min(frames, t.size))
+    k = np.clip(np.searchsorted(t, want), 1, t.size - 1)
+    k -= (want - t[k - 1]) < (t[k] - want)
+    return np.unique(k)
+
+
 def animate_network(res, path, frames=40, fps=10):
     """Animated GIF of the network over the saved times (the picture of
     :func:`plot_network` at each frame)."""
     layout = network_layout(res.meta)
     norm = _gap_norm(res)
-    ks = np.unique(np.round(np.linspace(0, res.t.size - 1, min(frames, res.t.size))).astype(int))
+    ks = _frame_rows(res.t, frames)
     fig = _figure(_figsize(layout, 6.5), layout=None)
     ax = fig.add_axes([0.14, 0.05, 0.62, 0.85])
     cax = fig.add_axes([0.04, 0.15, 0.02, 0.65])
@@ -601,7 +612,7 @@ def half_rise_time(t, y):
 def animate_beam(res, path, name=None, frames=40, fps=10):
     """Animated GIF of the beam's deflection."""
     t, x, w = res.deflection(name)
-    ks = np.unique(np.round(np.linspace(0, t.size - 1, min(frames, t.size))).astype(int))
+    ks = _frame_rows(t, frames)
     fig = _figure((6, 3.5))
     ax = fig.subplots()
     xm, xu = axis_unit(x, "m")

@@ -1011,13 +1011,15 @@ def _interp(H, lw, m, i):
 
 
 @jit
-def _event_value(K, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
+def _event_value(K, S, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
     """At ``tau`` on the polynomial of the last step, a quantity that is negative before
     the event and not after: ``which`` 0 or 1, the front of channel ``c`` from its start
     or end (the volume rule of :func:`_front_of`) minus the channel's length; 2, the
     closure of valve ``c`` past its threshold (closing from the open state, opening
-    from the closed one; a prescribed control pressure at its value at the step's end,
-    ``P``). ``Ps`` is scratch for the channel's cells."""
+    from the closed one), its control pressure interpolated too, or taken from its
+    schedule at ``tau`` where it is prescribed (not for a callable, whose value is known
+    at the step's end only: :func:`_monitor` interpolates the closure linearly then).
+    ``Ps`` is scratch for the channel's cells."""
     _lagrange(Hi.Tn, m, tau, lw)
     Y = Hi.Y
     if which < 2:
@@ -1039,7 +1041,10 @@ def _event_value(K, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
         return f - L
     i = Mo.v_cell[c]
     j = Mo.v_ctrl[c]
-    pc = _interp(Y, lw, m, j) if j < K.n_p else P[j]
+    if j < K.n_p:
+        pc = _interp(Y, lw, m, j)
+    else:
+        pc = schedule_value(S.offs, S.times, S.left, S.right, j - K.n_p, tau, True)
     pv = _pressure_of_volume(K, i, _interp(Hi.Vh, lw, m, i), pc)
     if not pv == pv:
         pv = _interp(Y, lw, m, i)
@@ -1051,7 +1056,7 @@ def _event_value(K, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
 
 
 @jit
-def _event_time(K, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
+def _event_time(K, S, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
     """The time in the last step ``[t0, t1]`` at which the event of :func:`_event_value`
     happens: its root on the step's BDF polynomial (as CVODE and IDA locate roots), by
     the Illinois variant of regula falsi -- the front moves smoothly but its estimate
@@ -1065,10 +1070,10 @@ def _event_time(K, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
     Ps = np.empty(n)
     lw = np.empty(m + 1)
     a, b = t0, t1
-    fa = _event_value(K, Mo, Hi, m, a, which, c, P, Ps, lw, pwet, rel)
+    fa = _event_value(K, S, Mo, Hi, m, a, which, c, P, Ps, lw, pwet, rel)
     if fa >= 0.0:
         return t0
-    fb = _event_value(K, Mo, Hi, m, b, which, c, P, Ps, lw, pwet, rel)
+    fb = _event_value(K, S, Mo, Hi, m, b, which, c, P, Ps, lw, pwet, rel)
     if fb < 0.0:
         return t1       # the step end's own test said it happened: keep its time
     side = 0
@@ -1078,7 +1083,7 @@ def _event_time(K, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
         x = b - fb * (b - a) / (fb - fa)
         if not (a < x < b):
             x = 0.5 * (a + b)
-        fx = _event_value(K, Mo, Hi, m, x, which, c, P, Ps, lw, pwet, rel)
+        fx = _event_value(K, S, Mo, Hi, m, x, which, c, P, Ps, lw, pwet, rel)
         if fx >= 0.0:
             b, fb = x, fx
             if side == 1:
@@ -1093,7 +1098,7 @@ def _event_time(K, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
 
 
 @jit
-def _monitor(K, Mo, Hi, P, V, fo, io, t0, t1, ist):
+def _monitor(K, S, Mo, Hi, P, V, fo, io, t0, t1, ist):
     """Front-arrival events: the front from one end of a channel reaches the other end.
 
     The filling side is the end whose cell has the higher pressure; its front is
@@ -1137,7 +1142,7 @@ def _monitor(K, Mo, Hi, P, V, fo, io, t0, t1, ist):
             if far_low:
                 tt = t1
                 if n >= 3 and m_ >= 1 and Hi.Tn[1] == t0:
-                    tt = _event_time(K, Mo, Hi, m_, t0, t1, side, c, P, pwet, rel)
+                    tt = _event_time(K, S, Mo, Hi, m_, t0, t1, side, c, P, pwet, rel)
                 elif f > prev:
                     tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
                     tt = min(max(tt, t0), t1)
@@ -1169,9 +1174,11 @@ def _monitor(K, Mo, Hi, P, V, fo, io, t0, t1, ist):
         if flip:
             c0 = Mo.v_prev[v]
             tt = t1
-            if m_ >= 1 and Hi.Tn[1] == t0:
-                tt = _event_time(K, Mo, Hi, m_, t0, t1, 2, v, P, pwet, rel)
+            j = Mo.v_ctrl[v]
+            if m_ >= 1 and Hi.Tn[1] == t0 and (j < K.n_p or not S.is_fun[j - K.n_p]):
+                tt = _event_time(K, S, Mo, Hi, m_, t0, t1, 2, v, P, pwet, rel)
             elif c != c0:
+                # (a callable control: its value inside the step is not known)
                 tt = t0 + (t1 - t0) * (thr - c0) / (c - c0)
                 tt = min(max(tt, t0), t1)
             m = ist[IST.NEV]
@@ -2107,14 +2114,8 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if jb < 0 and ist[IST.NHIST] >= 2 and target - t <= 1e-6 * (t - Tn[1]):
             st[ST.T] = target
             Tn[0] = target
-            if io[IO.SAVE_STEPS] == 1:
-                # the last step's saved row moves with it (or, drained already, is saved
-                # again at the new time)
-                r = ist[IST.OUT_N] - 1
-                if r >= 0 and O.kind[r] == OUT_STEP and O.T[r] == t:
-                    O.T[r] = target
-                else:
-                    ist[IST.STEP_PENDING] = 1
+            # (save_at="steps": the last step's state is saved again at the new time)
+            ist[IST.STEP_PENDING] = io[IO.SAVE_STEPS]
             continue
         h = min(st[ST.H], fo[FO.DT_MAX])
         if h < fo[FO.DT_MIN] or h <= 16.0 * 2.2e-16 * abs(t) or not h > 0.0:
@@ -2377,5 +2378,5 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
         if io[IO.N_CH_MON] > 0 or Mo.v_cell.size > 0:
             for i in range(n_p):
                 wP[i] = Y[0, i]
-            _monitor(K, Mo, Hi, wP, wV, fo, io, Tn[1], t_new, ist)
+            _monitor(K, S, Mo, Hi, wP, wV, fo, io, Tn[1], t_new, ist)
         ist[IST.STEP_PENDING] = io[IO.SAVE_STEPS]

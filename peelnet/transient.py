@@ -727,7 +727,9 @@ class Stepper:
         volumes and boundary flows (the time derivative of the boundary volumes'
         interpolant, m^3/s; NaN where there is none). A batch interrupted inside the
         callback is delivered again (whole) by the next :meth:`_drain_outputs`, so the
-        callback skips the times it already has.
+        callback skips the times it already has. With ``save_steps`` the steps' own
+        states come in the same batches, and the callback gets a sixth argument: which
+        rows they are (a bool array).
         """
         while True:
             t0 = _time.perf_counter()
@@ -1110,11 +1112,17 @@ def simulate(net, t_end=None, *, cells=None, rtol=None, atol=None, method=None,
     save_at = run.get("save_at")
     steps = isinstance(save_at, str) and save_at.strip().lower() == "steps"
     if isinstance(save_at, str) and not steps:
-        raise ValueError(f"save_at: {save_at!r} is neither 'steps' nor a list of times")
+        try:
+            save_at = [to_si(save_at, "time", "save_at")]       # one time, with its unit
+        except ValueError as exc:
+            raise ValueError(f"{exc}; save_at takes times (s, or text with a unit) or "
+                             f"'steps'") from None
     save = np.array([0.0, t_end]) if steps else _save_grid(save_at, t_end, to_si)
     n_stored = None if fields is True else (0 if not fields else len(list(fields)))
     if event_saves is None:
-        event_saves = run.get("event_saves", save_at is None) and not steps
+        event_saves = run.get("event_saves")
+    if event_saves is None:
+        event_saves = save_at is None
     if steps and event_saves:
         raise ValueError("event_saves: save_at='steps' saves the state of every step "
                          "already; leave event_saves unset or False")

@@ -198,3 +198,20 @@ def test_make_all_writes_the_pressure_figure_and_gif(fill, tmp_path):
 
     with Image.open(tmp_path / "network.gif") as im:
         assert im.n_frames == min(40, fill.t.size)
+
+
+def test_animation_frames_are_equally_spaced_in_time():
+    """Frames are the saved rows nearest equally spaced times, so unevenly saved times
+    (every step, a geometric grid) do not bunch the animation near the start; on an
+    even grid they are the evenly spaced rows."""
+    from peelnet.plot import _frame_rows
+
+    even = np.linspace(0.0, 1.0, 101)
+    np.testing.assert_array_equal(_frame_rows(even, 40),
+                                  np.unique(np.round(np.linspace(0, 100, 40)).astype(int)))
+    steps = np.r_[0.0, np.geomspace(1e-6, 1.0, 400)]
+    k = _frame_rows(steps, 40)
+    gaps = np.diff(steps[k])
+    assert k[0] == 0 and k[-1] == steps.size - 1
+    assert gaps.max() < 2.5 / 39                     # (1.55 / 39: no gap far above even)
+    assert np.sum(steps[k] < 0.1) <= 5               # (4; by index: 33 of 40 below 0.1)

@@ -218,8 +218,11 @@ def test_save_at_steps_stopped_early_and_bad_spellings():
     assert res.status == "stopped" and res.t.size == res.stats["steps"] + 1
     with pytest.raises(ValueError, match="event_saves"):
         pn.simulate(net, 0.2, cells=16, save_at="steps", event_saves=True)
-    with pytest.raises(ValueError, match="'step'.*'steps'"):
+    with pytest.raises(ValueError, match="save_at: cannot read 'step'.*or 'steps'"):
         pn.simulate(net, 0.2, cells=16, save_at="step")
+    # one time given as text is still one save time
+    np.testing.assert_allclose(pn.simulate(net, 0.2, cells=16, save_at="100 ms").t,
+                               [0.0, 0.1, 0.2], rtol=1e-12)
 
 
 def test_scene_save_steps(tmp_path, capsys):
@@ -256,6 +259,9 @@ save = "steps"
     assert "every step saved" in capsys.readouterr().out
     sc.save(tmp_path / "again.toml")
     assert load_scene(tmp_path / "again.toml").run["save"] == "steps"
+    path.write_text(text.replace('save = "steps"', 'save = "steps"\nevent_saves = true'))
+    with pytest.raises(ValueError, match="event_saves"):
+        pn.simulate(load_scene(path))
     path.write_text(text.replace('save = "steps"', 'save = "often"'))
     with pytest.raises(SceneError, match="run.save"):
         load_scene(path)

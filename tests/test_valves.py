@@ -265,6 +265,36 @@ def test_cascade_closing_times_converge_with_the_tolerance():
     assert np.max(np.abs(closing(1e-8) / ref - 1)) < 1e-6
 
 
+@pytest.mark.parametrize("callable_control", [False, True])
+def test_closing_time_under_a_control_ramp_converges(callable_control):
+    """A valve closed by a prescribed control ramp: the event's root uses the control at
+    each trial time (its schedule), so the closing time converges with the tolerance to
+    where the saved closure (control at the output time) crosses ``CLOSED_AT``. A
+    callable's value is known at step ends only; its closure is interpolated linearly
+    within the step. Measured, 16 cells: Ramp 0.6786774 at rtol 1e-8 and 1e-10, callable
+    0.6786779 / 0.6786775; the saved closure crosses in [0.678677, 0.678678]. Taking a
+    Ramp's value at the step's end for every trial time put the event at 0.67863-0.67864
+    at every rtol."""
+    pcl = closing_pressure(ring(0.0), "v", 30e3)
+    if callable_control:
+        net = ring(pn.Function(lambda t: 2 * pcl * min(t, 1.0), breakpoints=[1.0]))
+    else:
+        net = ring(pn.Ramp(0.0, 1.0, 2 * pcl))
+    kw = dict(cells=16, initial="steady")
+
+    def closing(rtol):
+        res = pn.simulate(net, 1.0, rtol=rtol, save_at=[], **kw)
+        return res.events.first("valve_closed", "v")
+
+    ref = closing(1e-10)
+    # (a callable's closure interpolated linearly: an error of the step's size, 5.9e-7)
+    assert abs(closing(1e-8) / ref - 1) < (2e-6 if callable_control else 1e-6)
+    ts = np.linspace(0.6785, 0.6788, 301)
+    res = pn.simulate(net, 1.0, rtol=1e-10, save_at=ts, **kw)
+    k = int(np.argmax(res.closure("v") >= CLOSED_AT))
+    assert k > 0 and res.t[k - 1] - 2e-7 <= ref <= res.t[k] + 2e-7
+
+
 def test_fit_valve_round_trip():
     """Synthetic flow-vs-valve-pressure data from known parameters are fitted back."""
     geo = dict(line_pressure=30e3, length=20e-3, radius=0.25e-3, compliance=2.11e-12)

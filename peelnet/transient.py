@@ -1335,7 +1335,8 @@ class _Watch:
         self.wall_time, self.max_steps, self.t_wall0 = wall_time, max_steps, t_wall0
         self.last_t, self.t_last, self.steps_last = 0.0, _time.perf_counter(), 0
         if max_steps is not None:
-            stp.io[IO.MAX_STEPS] = max(1, min(int(stp.io[IO.MAX_STEPS]), int(max_steps)))
+            self.quota = max(1, min(int(stp.io[IO.MAX_STEPS]), int(max_steps)))
+            stp.io[IO.MAX_STEPS] = self.quota
             stp._adaptive = False
 
     def on_budget(self, s):
@@ -1348,8 +1349,14 @@ class _Watch:
             self.last_t, self.t_last, self.steps_last = s.t, now, steps
         if self.wall_time is not None and _time.perf_counter() - self.t_wall0 > self.wall_time:
             return False
-        if self.max_steps is not None and s.cnt[CNT.STEPS] >= self.max_steps:
-            return False
+        if self.max_steps is not None:
+            done = int(s.cnt[CNT.STEPS])
+            if done >= self.max_steps:
+                return False
+            # a call's quota counts step attempts (rejected ones too): the next one may
+            # take no more than the steps left, so the run stops at max_steps exactly
+            # (it took 64 for max_steps=37)
+            s.io[IO.MAX_STEPS] = max(1, min(self.quota, int(self.max_steps) - done))
         return None
 
     def close(self):

@@ -214,8 +214,9 @@ def test_save_at_steps_with_beams_keeps_the_beam_at_every_step():
 
 def test_save_at_steps_stopped_early_and_bad_spellings():
     net = _fill()
-    res = pn.simulate(net, 0.2, cells=16, save_at="steps", max_steps=40)
+    res = pn.simulate(net, 0.2, cells=16, save_at="steps", max_steps=37)
     assert res.status == "stopped" and res.t.size == res.stats["steps"] + 1
+    assert res.stats["steps"] == 37                    # (64 before: a call's quota)
     with pytest.raises(ValueError, match="event_saves"):
         pn.simulate(net, 0.2, cells=16, save_at="steps", event_saves=True)
     with pytest.raises(ValueError, match="save_at: cannot read 'step'.*or 'steps'"):

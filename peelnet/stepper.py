@@ -152,7 +152,7 @@ Hist = namedtuple("Hist", ["Y", "Tn", "Vh", "Bh"])
 #: drained by the driver
 Out = namedtuple("Out", ["times", "T", "Y", "V", "B", "Q", "kind"])
 OUT_INTERP, OUT_STEP = 0, 1
-Mon = namedtuple("Mon", ["ch_off", "z_end", "cell_z", "k_s", "k_e",
+Mon = namedtuple("Mon", ["ch_off", "z_end", "cell_z", "end_s", "end_e", "k_s", "k_e",
                          "f_s", "f_e", "done_s", "done_e", "ev_t", "ev_kind", "ev_elem",
                          # valves: centre cell, control slot, squeeze, law constants, floor,
                          # closure thresholds (closed at >= v_close, open again at <= v_open)
@@ -1115,7 +1115,11 @@ def _monitor(K, S, Mo, Hi, P, V, fo, io, t0, t1, ist):
         e = Mo.ch_off[c + 1]
         n = e - o
         L = Mo.z_end[c]
-        side = 0 if P[o] >= P[e - 1] else 1
+        if P[o] != P[e - 1]:
+            side = 0 if P[o] > P[e - 1] else 1
+        else:
+            # (one cell, or a tie: the end nodes say which end fills)
+            side = 0 if P[Mo.end_s[c]] >= P[Mo.end_e[c]] else 1
         done = Mo.done_s if side == 0 else Mo.done_e
         if done[c] != 0:
             continue

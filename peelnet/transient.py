@@ -192,7 +192,7 @@ def empty_active(system) -> "object":
 
 
 #: monitor fields every stepper of a system shares (read-only geometry)
-_MON_SHARED = frozenset(("ch_off", "z_end", "cell_z", "v_cell", "v_ctrl",
+_MON_SHARED = frozenset(("ch_off", "z_end", "cell_z", "end_s", "end_e", "v_cell", "v_ctrl",
                          "v_beta", "v_U0", "v_alpha", "v_Uc", "v_Ul", "v_close", "v_open"))
 
 
@@ -222,6 +222,10 @@ class _StepperTemplate:
             cell_z=sysm.z.copy(), k_s=np.zeros(n_ch, np.int64), k_e=np.zeros(n_ch, np.int64),
             f_s=np.zeros(n_ch), f_e=np.zeros(n_ch), done_s=np.zeros(n_ch, np.int64),
             done_e=np.zeros(n_ch, np.int64), ev_t=np.zeros(n_ev),
+            end_s=np.array([sysm.node_slot[sysm.network.ends(c)[0]] for c in sysm.channels],
+                           dtype=np.int64),
+            end_e=np.array([sysm.node_slot[sysm.network.ends(c)[1]] for c in sysm.channels],
+                           dtype=np.int64),
             ev_kind=np.zeros(n_ev, np.int64), ev_elem=np.zeros(n_ev, np.int64),
             **_valve_monitor(sysm))
         # boundaries that can take a step's Newton defect: prescribed pressures with an

@@ -465,16 +465,23 @@ def test_interrupt_saves_the_reached_state(tmp_path):
     moment of the stop, with its statistics."""
     import _thread
 
+    import signal
+
     net = one_channel(30e3)
     path = tmp_path / "r.h5"
+    # Python's own Ctrl-C handler, whatever this process inherited: a job started in the
+    # background by a non-interactive shell has SIGINT ignored, and interrupt_main then
+    # does nothing (the run below went on for good); wall_time bounds it if that recurs
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(1.0, _thread.interrupt_main)
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt) as exc:
             pn.simulate(net, 1e6, cells=64, out=path, save_at=[], first_step=1e-9,
-                        dt_max=1e-6, method="euler")
+                        dt_max=1e-6, method="euler", wall_time=60.0)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, handler)
     res = exc.value.result
     back = pn.load(path)
     assert back.status == "interrupted"

@@ -126,6 +126,22 @@ def test_front_arrival_event_matches_similarity(similarity, end, tol):
     assert len(res.events.where("front_reached", "in")) == 0
 
 
+@pytest.mark.parametrize("reversed_", [False, True])
+@pytest.mark.parametrize("cells", [1, 2])
+def test_front_arrival_of_a_one_or_two_cell_channel_is_at_the_far_node(cells, reversed_):
+    """Whichever way the channel is oriented, the front reaches the node away from the
+    inlet. With one cell the cells cannot say which end fills (the first and last cell
+    are one): the end nodes do (a 1-cell channel drawn outlet -> inlet reported its
+    arrival at the inlet)."""
+    net = pn.Network(viscosity=MU, contact_gap=1e-13)
+    net.add_inlet("in", pressure=P0)
+    net.add_outlet("end")
+    ends = ("end", "in") if reversed_ else ("in", "end")
+    net.add_channel("c", *ends, length=20e-3, radius=R, compliance=A)
+    res = pn.simulate(net, 0.2, cells=cells, save_at=[])
+    assert [e.element for e in res.events.where("front_reached")] == ["end"]
+
+
 @pytest.mark.parametrize("cells", [16, 32])
 def test_front_arrival_time_converges_with_the_tolerance(cells):
     """On one mesh the arrival time converges to its tight-tolerance value as the

@@ -1011,7 +1011,7 @@ def _interp(H, lw, m, i):
 
 
 @jit
-def _event_value(K, S, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
+def _event_value(K, S, Mo, Hi, m, tau, which, c, Ps, lw, pwet, rel):
     """At ``tau`` on the polynomial of the last step, a quantity that is negative before
     the event and not after: ``which`` 0 or 1, the front of channel ``c`` from its start
     or end (the volume rule of :func:`_front_of`) minus the channel's length; 2, the
@@ -1056,7 +1056,7 @@ def _event_value(K, S, Mo, Hi, m, tau, which, c, P, Ps, lw, pwet, rel):
 
 
 @jit
-def _event_time(K, S, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
+def _event_time(K, S, Mo, Hi, m, t0, t1, which, c, pwet, rel):
     """The time in the last step ``[t0, t1]`` at which the event of :func:`_event_value`
     happens: its root on the step's BDF polynomial (as CVODE and IDA locate roots), by
     the Illinois variant of regula falsi -- the front moves smoothly but its estimate
@@ -1070,10 +1070,10 @@ def _event_time(K, S, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
     Ps = np.empty(n)
     lw = np.empty(m + 1)
     a, b = t0, t1
-    fa = _event_value(K, S, Mo, Hi, m, a, which, c, P, Ps, lw, pwet, rel)
+    fa = _event_value(K, S, Mo, Hi, m, a, which, c, Ps, lw, pwet, rel)
     if fa >= 0.0:
         return t0
-    fb = _event_value(K, S, Mo, Hi, m, b, which, c, P, Ps, lw, pwet, rel)
+    fb = _event_value(K, S, Mo, Hi, m, b, which, c, Ps, lw, pwet, rel)
     if fb < 0.0:
         return t1       # the step end's own test said it happened: keep its time
     side = 0
@@ -1083,7 +1083,7 @@ def _event_time(K, S, Mo, Hi, m, t0, t1, which, c, P, pwet, rel):
         x = b - fb * (b - a) / (fb - fa)
         if not (a < x < b):
             x = 0.5 * (a + b)
-        fx = _event_value(K, S, Mo, Hi, m, x, which, c, P, Ps, lw, pwet, rel)
+        fx = _event_value(K, S, Mo, Hi, m, x, which, c, Ps, lw, pwet, rel)
         if fx >= 0.0:
             b, fb = x, fx
             if side == 1:
@@ -1146,7 +1146,7 @@ def _monitor(K, S, Mo, Hi, P, V, fo, io, t0, t1, ist):
             if far_low:
                 tt = t1
                 if n >= 3 and m_ >= 1 and Hi.Tn[1] == t0:
-                    tt = _event_time(K, S, Mo, Hi, m_, t0, t1, side, c, P, pwet, rel)
+                    tt = _event_time(K, S, Mo, Hi, m_, t0, t1, side, c, pwet, rel)
                 elif f > prev:
                     tt = t0 + (t1 - t0) * (L * L - prev * prev) / (f * f - prev * prev)
                     tt = min(max(tt, t0), t1)
@@ -1180,7 +1180,7 @@ def _monitor(K, S, Mo, Hi, P, V, fo, io, t0, t1, ist):
             tt = t1
             j = Mo.v_ctrl[v]
             if m_ >= 1 and Hi.Tn[1] == t0 and (j < K.n_p or not S.is_fun[j - K.n_p]):
-                tt = _event_time(K, S, Mo, Hi, m_, t0, t1, 2, v, P, pwet, rel)
+                tt = _event_time(K, S, Mo, Hi, m_, t0, t1, 2, v, pwet, rel)
             elif c != c0:
                 # (a callable control: its value inside the step is not known)
                 tt = t0 + (t1 - t0) * (thr - c0) / (c - c0)
@@ -1926,8 +1926,6 @@ def _emit_row(K, S, Pext, Hi, O, ist, cnt, lw, lo, hi, tau, kind):
     n_y = Y.shape[1]
     n_v = Vh.shape[1]
     if exact >= 0:
-        for j in range(m + 1):
-            lw[j] = 1.0 if j == exact else 0.0
         for i in range(n_y):
             yr[i] = Y[exact, i]
         for i in range(n_v):
@@ -2172,12 +2170,7 @@ def advance(K, LP, LW, S, Wk, Hi, Mo, A, O, fo, io, st, ist, cnt, t_stop):
             Vhist[i] = acc
         # -- predictor: the polynomial through Y[0..k] at t_new -------------------------------
         if nh >= 2:
-            for m in range(k + 1):
-                lm = 1.0
-                for n_ in range(k + 1):
-                    if n_ != m:
-                        lm *= (t_new - Tn[n_]) / (Tn[m] - Tn[n_])
-                lw[m] = lm
+            _lagrange(Tn, k, t_new, lw)
             for i in range(n_p):
                 acc = 0.0
                 for m in range(k + 1):

@@ -11,10 +11,17 @@ to the nearest function start below them. Only samples from the timed loop are c
 inlined into another count as that one.
 
     python benchmarks/perf_profile.py [--cells 24] [--rtol 1e-3] [--calls 30000]
+        [--ladder N]
 
 Case: the dry full-law single channel of ``sundials_wp.py`` (50 mm, 30 kPa, to front
-0.8 L), final state saved. Needs ``perf`` (``perf_event_paranoid`` <= 2); the compile
-takes ~1 min. Prints the shares and writes ``benchmarks/results/perf_profile.json``.
+0.8 L), final state saved; with ``--ladder N`` the point of ``topology_scaling.py``
+instead (a ladder array of N channels filled from dry to 0.02 s at rtol 1e-3, active set
+off, ``--cells`` per channel). A share says where samples fall, not what a change would
+save: reference counting had 11% of a 24-cell call's samples, yet 29% fewer of those
+operations (counted in a 16-cell run) changed the calls by 0.998x / 1.016x side by side
+(``compare_commits.py --in-process``, ``results/compare_inprocess_*.json``). Needs
+``perf`` (``perf_event_paranoid`` <= 2); the compile takes ~1 min. Prints the shares and
+writes ``benchmarks/results/perf_profile.json``.
 """
 
 from __future__ import annotations
@@ -37,9 +44,18 @@ import peelnet as pn
 from numba.core.registry import CPUDispatcher
 n, rtol, calls, out = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 sys.path.append(sys.argv[5])
-from _common import channel_case
-net, t_end = channel_case()
-go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[t_end])
+ladder = int(sys.argv[6])
+if ladder:
+    # topology_scaling's point: a dry ladder array filled to 0.02 s, active set off
+    sys.path.append(sys.argv[5] + "/../tests")
+    from netgen import ladder_array
+    net, t_end = ladder_array(ladder), 0.02
+    go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[0.0, t_end],
+                             fields=False, active_set=False)
+else:
+    from _common import channel_case
+    net, t_end = channel_case()
+    go = lambda: pn.simulate(net, t_end, cells=n, rtol=rtol, save_at=[t_end])
 go()
 addrs = set()
 for obj in gc.get_objects():
@@ -82,6 +98,9 @@ def main(argv=None):
     ap.add_argument("--rtol", type=float, default=1e-3)
     ap.add_argument("--calls", type=int, default=30000)
     ap.add_argument("--top", type=int, default=30)
+    ap.add_argument("--ladder", type=int, default=0, metavar="N",
+                    help="profile topology_scaling's ladder array of N channels instead "
+                         "(fill to 0.02 s, active set off)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         info = Path(tmp) / "addrs.json"
@@ -91,7 +110,8 @@ def main(argv=None):
         subprocess.run(["perf", "record", "-q", "-k", "CLOCK_MONOTONIC", "-F", "2000", "-o",
                         str(data), "--",
                         sys.executable, "-c", CHILD, str(args.cells), str(args.rtol),
-                        str(args.calls), str(info), str(HERE)], env=env, check=True)
+                        str(args.calls), str(info), str(HERE), str(args.ladder)],
+                       env=env, check=True)
         child = json.loads(info.read_text())
         script = subprocess.run(["perf", "script", "-i", str(data), "-F", "time,ip,sym,dso"],
                                 capture_output=True, text=True, check=True).stdout

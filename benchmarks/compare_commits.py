@@ -20,9 +20,9 @@ Cases (whole ``simulate`` calls, warm cache):
         [--name compare_commits] [--in-process]
 
 ``--in-process``: both trees in one process instead (each commit's ``peelnet/`` copied out
-as a package of its own name, ``peelnet_<sha>``), their calls alternated call by call and
-the ratio the median of the ``--pairs`` per-pair ratios: the same heap, caches and load
-for both. A commit against itself measured within 3% in every case (11 pairs;
+as a package of its own name, ``peelnet_<sha>``), their calls alternated in blocks of
+>= 0.2 s (the order swapped every pair) and the ratio the median of the ``--pairs``
+per-pair ratios: the same heap, caches and load for both. A commit against itself measured within 3% in every case (11 pairs;
 ``results/compare_inprocess_null.json``), where alternating processes gave pair ratios of
 0.83-1.74 for the same code. A kernel timed alone can mislead: the gap law inlined into
 ``kernels.assemble_step`` made that kernel 17% faster called from Python at 32 000 cells;
@@ -128,7 +128,7 @@ def package_copy(rev, where):
 
 
 def in_process(args, scratch):
-    """Both commits in this process, alternated call by call (see the module doc)."""
+    """Both commits in this process, alternated block by block (see the module doc)."""
     sys.path.append(str(ROOT / "benchmarks"))
     ns = {}
     exec(CASES, ns)      # noqa: S102 - the case table above
@@ -172,7 +172,7 @@ def main(argv=None):
     ap.add_argument("--name", default="compare_commits",
                     help="JSON written: benchmarks/results/NAME.json (keep earlier runs)")
     ap.add_argument("--in-process", action="store_true",
-                    help="both commits in one process, alternated call by call")
+                    help="both commits in one process, their calls alternated")
     args = ap.parse_args(argv)
     scratch = Path(tempfile.gettempdir()) / "peelnet_compare"
     scratch.mkdir(exist_ok=True)

@@ -162,32 +162,11 @@ def in_process(args, scratch):
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("old")
-    ap.add_argument("new")
-    ap.add_argument("--pairs", type=int, default=7)
-    ap.add_argument("--inner", type=int, default=5)
-    ap.add_argument("--cases", nargs="+", default=["channel", "array", "cascade"])
-    ap.add_argument("--name", default="compare_commits",
-                    help="JSON written: benchmarks/results/NAME.json (keep earlier runs)")
-    ap.add_argument("--in-process", action="store_true",
-                    help="both commits in one process, their calls alternated")
-    args = ap.parse_args(argv)
-    scratch = Path(tempfile.gettempdir()) / "peelnet_compare"
-    scratch.mkdir(exist_ok=True)
-    if args.in_process:
-        t_run = time.perf_counter()
-        out = in_process(args, scratch)
-        out["run_time_s"] = time.perf_counter() - t_run
-        dest = ROOT / "benchmarks" / "results" / f"{args.name}.json"
-        dest.write_text(json.dumps(out, indent=1))
-        print(f"wrote {dest}")
-        return
+def in_children(args, scratch):
+    """The two trees in alternating child processes (see the module doc)."""
     trees = {k: worktree(r, scratch) for k, r in (("old", args.old), ("new", args.new))}
     out = dict(old=trees["old"][0], new=trees["new"][0], pairs=args.pairs, inner=args.inner,
                load_start=list(os.getloadavg()), cases={})
-    t_run = time.perf_counter()
     for case in args.cases:
         for k in ("old", "new"):                 # warm both caches (compiles)
             child(trees[k][1], case, 1)
@@ -207,6 +186,25 @@ def main(argv=None):
               f"new/old {c['ratio']:.3f} (pairs {ratios[0]:.3f}..{ratios[-1]:.3f}); steps "
               f"{c['steps_old']} / {c['steps_new']}", flush=True)
     out["load_end"] = list(os.getloadavg())
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("old")
+    ap.add_argument("new")
+    ap.add_argument("--pairs", type=int, default=7)
+    ap.add_argument("--inner", type=int, default=5)
+    ap.add_argument("--cases", nargs="+", default=["channel", "array", "cascade"])
+    ap.add_argument("--name", default="compare_commits",
+                    help="JSON written: benchmarks/results/NAME.json (keep earlier runs)")
+    ap.add_argument("--in-process", action="store_true",
+                    help="both commits in one process, their calls alternated")
+    args = ap.parse_args(argv)
+    scratch = Path(tempfile.gettempdir()) / "peelnet_compare"
+    scratch.mkdir(exist_ok=True)
+    t_run = time.perf_counter()
+    out = (in_process if args.in_process else in_children)(args, scratch)
     out["run_time_s"] = time.perf_counter() - t_run
     dest = ROOT / "benchmarks" / "results" / f"{args.name}.json"
     dest.write_text(json.dumps(out, indent=1))

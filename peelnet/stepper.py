@@ -67,6 +67,9 @@ from enum import IntEnum
 
 import numpy as np
 
+from numba import types as _types
+from numba.typed import List as _List
+
 from ._jit import as_struct, jit
 from .faces import CHECK, edge_flux
 from .gap import law_eval
@@ -194,6 +197,28 @@ def make_out(times, n_p, n_cells, n_bnd, budget_floats=2_000_000, steps=False) -
 # ---------------------------------------------------------------------------------------
 # small compiled helpers
 # ---------------------------------------------------------------------------------------
+
+# Typed lists for reset_tables, made and filled in compiled code: made from Python, a
+# typed list compiles numba's own (uncached) list helpers in every new process -- 0.8 s
+# in the second run of a system (the first reset of its kept tables), measured.
+
+@jit
+def float_views():
+    """An empty typed list of flat float64 arrays."""
+    return _List.empty_list(_types.float64[::1])
+
+
+@jit
+def int_views():
+    """An empty typed list of flat int64 arrays."""
+    return _List.empty_list(_types.int64[::1])
+
+
+@jit
+def push_view(views, a):
+    """Append flat array ``a`` to typed list ``views``."""
+    views.append(a)
+
 
 @jit
 def reset_tables(fz, iz, fd, fs, id_, is_):

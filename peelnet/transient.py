@@ -343,25 +343,29 @@ def _reset_lists(zero, pairs):
     ``(destination, source)`` pairs to copy: numba typed lists of flat views of the
     non-empty C-ordered float64 and int64 arrays (zeros; float copies, destinations then
     sources; int copies), then plain lists of the others (done by numpy)."""
-    from numba import typed, types
-
-    F, I = types.float64[::1], types.int64[::1]
-    fz, iz, fd, fs, id_, is_ = (typed.List.empty_list(t) for t in (F, I, F, F, I, I))
+    # (made and filled in compiled code: see stepper.float_views)
+    fz, fd, fs = S.float_views(), S.float_views(), S.float_views()
+    iz, id_, is_ = S.int_views(), S.int_views(), S.int_views()
+    push = S.push_view
     rest_z, rest_c = [], []
     flat = lambda a, t: a.flags.c_contiguous and a.dtype == t  # noqa: E731
     for a in zero:
         if a.size:
-            (fz.append if flat(a, np.float64) else iz.append if flat(a, np.int64)
-             else rest_z.append)(a.reshape(-1) if a.flags.c_contiguous else a)
+            if flat(a, np.float64):
+                push(fz, a.reshape(-1))
+            elif flat(a, np.int64):
+                push(iz, a.reshape(-1))
+            else:
+                rest_z.append(a)
     for a, b in pairs:
         if not a.size:
             continue
         if flat(a, np.float64) and flat(b, np.float64) and a.shape == b.shape:
-            fd.append(a.reshape(-1))
-            fs.append(b.reshape(-1))
+            push(fd, a.reshape(-1))
+            push(fs, b.reshape(-1))
         elif flat(a, np.int64) and flat(b, np.int64) and a.shape == b.shape:
-            id_.append(a.reshape(-1))
-            is_.append(b.reshape(-1))
+            push(id_, a.reshape(-1))
+            push(is_, b.reshape(-1))
         else:
             rest_c.append((a, b))
     return fz, iz, fd, fs, id_, is_, rest_z, rest_c
